@@ -1,0 +1,3 @@
+"""Command-line interface (placeholder until the CLI lands)."""
+def main() -> None:
+    pass
