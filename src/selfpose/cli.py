@@ -1,3 +1,0 @@
-"""Command-line interface (placeholder until the CLI lands)."""
-def main() -> None:
-    pass

@@ -1,0 +1,30 @@
+"""The ``selfpose`` command: a thin layer over library calls.
+
+Each sub-command group lives in its own module and only parses arguments,
+calls the library and prints. Errors meant for the user are printed as one
+line and exit with status 1; nothing is left half-written.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from selfpose.cli.common import run_guarded
+from selfpose.cli.demo import demo
+from selfpose.cli.objects import app as objects_app
+from selfpose.cli.world import app as world_app
+
+app = typer.Typer(
+    name="selfpose",
+    help="Self-supervised 6D object pose estimation for robot manipulation.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(objects_app, name="objects")
+app.add_typer(world_app, name="world")
+app.command()(demo)
+
+
+def main() -> None:
+    run_guarded(app)

@@ -1,0 +1,97 @@
+"""``selfpose objects``: list, show and import catalog objects."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from selfpose.cli.common import CacheOption, UserError
+
+app = typer.Typer(help="The object catalog: list, show, add real models.", no_args_is_help=True)
+
+
+@app.command("list")
+def list_objects(cache: CacheOption = None) -> None:
+    """List every catalog object with its size, mass, symmetry and content hash."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from selfpose.objects.catalog import Catalog
+    from selfpose.objects.ycb import ycb_spec
+
+    catalog = Catalog(cache)
+    catalog.build_all(progress=True)
+    table = Table(title=f"selfpose catalog ({catalog.root})")
+    for col in ("name", "source", "size (mm)", "mass (kg)", "symmetry", "world differs by", "hash"):
+        table.add_column(col)
+    builtin = set(catalog.builtin_names())
+    for name in catalog.names():
+        model = catalog.get(name)
+        size = " × ".join(f"{s * 1000:.0f}" for s in model.extents)
+        differs = ycb_spec(name).world_difference if name in builtin else "—"
+        table.add_row(
+            name,
+            "built-in" if name in builtin else "imported",
+            size,
+            f"{model.mass:.3f}",
+            model.symmetry.value,
+            differs or "—",
+            model.short_hash,
+        )
+    Console().print(table)
+
+
+@app.command("show")
+def show(
+    name: str,
+    out: Annotated[Path, typer.Option("--out", help="PNG file to write.")] = Path("out/object.png"),
+    size: Annotated[int, typer.Option(help="Pixel size of each view.")] = 256,
+    cache: CacheOption = None,
+) -> None:
+    """Render NAME from several views, catalog look above and physical look below, into a PNG."""
+    from selfpose.objects.catalog import Catalog
+    from selfpose.render.contact_sheet import object_sheet, save_png
+
+    if out.suffix.lower() != ".png":
+        raise UserError(f"--out must end in .png, got {out}")
+    model = Catalog(cache).get(name)
+    save_png(object_sheet(model, view_size=size), out)
+    typer.echo(f"wrote {out}")
+
+
+@app.command("add")
+def add(
+    path: Annotated[Path, typer.Argument(help="Mesh file (OBJ/PLY/GLB), YCB object folder, or BOP models/ folder.")],
+    name: Annotated[Optional[str], typer.Option("--name", help="Catalog name (default: from the path).")] = None,
+    obj_id: Annotated[Optional[int], typer.Option("--obj-id", help="Object id inside a BOP models/ folder.")] = None,
+    scale: Annotated[Optional[float], typer.Option("--scale", help="Multiply file units by this to get metres.")] = None,
+    symmetry: Annotated[Optional[str], typer.Option("--symmetry", help="none, axial or discrete.")] = None,
+    mass: Annotated[Optional[float], typer.Option("--mass", help="Mass in kg (default: estimated from volume).")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an object of the same name.")] = False,
+    cache: CacheOption = None,
+) -> None:
+    """Import a real object model into the catalog."""
+    from selfpose.objects.catalog import Catalog
+    from selfpose.objects.importer import import_model
+    from selfpose.objects.model import Symmetry
+
+    if symmetry is not None and symmetry not in {s.value for s in Symmetry}:
+        raise UserError(f"--symmetry must be one of none, axial, discrete; got {symmetry!r}")
+    result = import_model(path, name, obj_id=obj_id, scale=scale, symmetry=symmetry, mass=mass)
+    for warning in result.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    entry = Catalog(cache).add(result.model, overwrite=overwrite)
+    m = result.model
+    size = " × ".join(f"{s * 1000:.0f}" for s in m.extents)
+    typer.echo(f"added {m.name}: {len(m.faces)} triangles, {size} mm, {m.mass:.3f} kg, symmetry {m.symmetry.value} → {entry}")
+
+
+@app.command("remove")
+def remove(name: str, cache: CacheOption = None) -> None:
+    """Remove an imported object from the catalog (built-in objects cannot be removed)."""
+    from selfpose.objects.catalog import Catalog
+
+    Catalog(cache).remove(name)
+    typer.echo(f"removed {name}")

@@ -1,0 +1,23 @@
+"""Shared fixtures. Every test uses a temporary cache so nothing touches ~/.cache/selfpose."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    # Built-in catalog objects are shared between tests through one session-wide cache
+    # (building them is deterministic); tests that need an empty cache make their own.
+    monkeypatch.setenv("SELFPOSE_CACHE", str(_session_cache(tmp_path_factory)))
+
+
+_CACHE = {}
+
+
+def _session_cache(tmp_path_factory):
+    if "dir" not in _CACHE:
+        _CACHE["dir"] = os.environ.get("SELFPOSE_TEST_CACHE") or str(tmp_path_factory.mktemp("selfpose-cache"))
+    return _CACHE["dir"]

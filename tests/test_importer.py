@@ -1,0 +1,180 @@
+"""Importing real models: formats that must work, and bad inputs that must fail cleanly."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from selfpose.objects.catalog import Catalog, CatalogError
+from selfpose.objects.importer import ImportProblem, import_model
+from selfpose.objects.model import Symmetry
+
+from meshes import checker_texture, textured_box
+
+
+def write_textured_obj(folder, name="box", scale=1.0, texture_name="tex.png"):
+    """OBJ + MTL + PNG written by hand, as exporters do. Returns the OBJ path."""
+    v, f, uv = textured_box()
+    v = v * scale
+    folder.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(checker_texture()).save(folder / texture_name)
+    (folder / f"{name}.mtl").write_text(f"newmtl mat\nKd 1 1 1\nmap_Kd {texture_name}\n")
+    lines = [f"mtllib {name}.mtl", "usemtl mat"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
+    lines += [f"vt {s:.6f} {t:.6f}" for s, t in uv]
+    lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in f]
+    path = folder / f"{name}.obj"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_coloured_ply(path, colour=(30, 200, 60), scale=1.0):
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.04 * scale)
+    mesh.visual.vertex_colors = np.tile([*colour, 255], (len(mesh.vertices), 1)).astype(np.uint8)
+    mesh.export(path)
+    return path
+
+
+def test_textured_obj_imports_with_texture_and_true_size(tmp_path):
+    result = import_model(write_textured_obj(tmp_path / "box"), name="my_box")
+    m = result.model
+    assert m.name == "my_box"
+    assert m.uv is not None and m.catalog.texture is not None
+    assert m.catalog.texture.shape == (64, 64, 3)
+    np.testing.assert_allclose(np.sort(m.extents), np.sort([0.1, 0.06, 0.04]), atol=1e-6)
+    assert m.is_watertight() and not result.warnings
+    assert m.symmetry is Symmetry.NONE
+    # Mass estimated from the volume at the default density, and said so.
+    assert m.mass == pytest.approx(0.1 * 0.06 * 0.04 * 600, rel=1e-3)
+    assert any("estimated" in n for n in m.notes)
+
+
+def test_vertex_coloured_ply_imports(tmp_path):
+    m = import_model(write_coloured_ply(tmp_path / "ball.ply")).model
+    assert m.name == "ball"
+    assert m.uv is None and m.catalog.vertex_colors is not None
+    assert tuple(np.median(m.catalog.vertex_colors, axis=0)) == (30, 200, 60)
+
+
+def test_ycb_google_16k_layout(tmp_path):
+    folder = tmp_path / "077_test_box" / "google_16k"
+    obj = write_textured_obj(folder, name="textured", texture_name="texture_map.png")
+    assert obj.name == "textured.obj"
+    m = import_model(tmp_path / "077_test_box").model
+    assert m.name == "077_test_box"
+    assert m.catalog.texture is not None
+    assert "ycb-google_16k" in m.source
+
+
+def test_bop_models_layout_in_millimetres_with_symmetry(tmp_path):
+    models = tmp_path / "tless" / "models"
+    models.mkdir(parents=True)
+    write_coloured_ply(models / "obj_000003.ply", scale=1000.0)  # BOP stores millimetres
+    info = {"3": {"diameter": 80.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}}
+    (models / "models_info.json").write_text(json.dumps(info))
+    m = import_model(models, obj_id=3).model
+    assert m.name == "tless_obj_000003"
+    assert m.symmetry is Symmetry.AXIAL
+    assert m.extents.max() == pytest.approx(0.08, rel=0.02)  # metres now
+    # The same object addressed by its file, with the id read from the name.
+    assert import_model(models / "obj_000003.ply").model.content_hash == m.content_hash
+
+
+def test_imported_object_lands_in_catalog_and_renders(tmp_path):
+    from selfpose.geometry import intrinsics, make_transform
+    from selfpose.render.renderer import Renderer
+
+    catalog = Catalog(tmp_path / "cache")
+    model = import_model(write_textured_obj(tmp_path / "box")).model
+    catalog.add(model)
+    again = Catalog(tmp_path / "cache")
+    assert "box" in again.imported_names()
+    loaded = again.get("box")
+    assert loaded.content_hash == model.content_hash
+    K = intrinsics(200, 200, 63.5, 63.5)
+    with Renderer(128, 128) as renderer:
+        out = renderer.render(K, [(loaded, make_transform(np.eye(3), [0, 0, 0.5]))])
+    assert out.mask.sum() > 500
+    colours = out.rgb[out.mask > 0].reshape(-1, 3).astype(float)
+    # The checkerboard's red and blue both show.
+    assert (colours[:, 0] > colours[:, 2] + 50).mean() > 0.2
+    assert (colours[:, 2] > colours[:, 0] + 50).mean() > 0.2
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ImportProblem, match="no such file"):
+        import_model(tmp_path / "nothing.obj")
+
+
+def test_mesh_without_faces(tmp_path):
+    path = tmp_path / "cloud.ply"
+    trimesh.PointCloud(np.random.default_rng(0).normal(size=(50, 3)) * 0.05).export(path)
+    with pytest.raises(ImportProblem, match="no faces"):
+        import_model(path)
+
+
+def test_texture_that_does_not_load(tmp_path):
+    obj = write_textured_obj(tmp_path / "bad")
+    (obj.parent / "tex.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not an image")
+    with pytest.raises(ImportProblem, match="does not load"):
+        import_model(obj)
+
+
+def test_texture_that_is_missing(tmp_path):
+    obj = write_textured_obj(tmp_path / "gone")
+    (obj.parent / "tex.png").unlink()
+    with pytest.raises(ImportProblem, match="does not exist"):
+        import_model(obj)
+
+
+def test_plainly_wrong_units_suggest_a_scale(tmp_path):
+    # A mug modelled in millimetres but read as metres: 80 m across.
+    obj = write_textured_obj(tmp_path / "huge", scale=1000.0)
+    with pytest.raises(ImportProblem, match=r"--scale 0\.001"):
+        import_model(obj)
+    # A 300 m object gets an error too, even where no unit fits.
+    with pytest.raises(ImportProblem, match="too big"):
+        import_model(write_textured_obj(tmp_path / "vast", scale=3000.0 / 0.1))
+    # With the suggested scale it imports.
+    assert import_model(obj, scale=0.001).model.extents.max() == pytest.approx(0.1)
+
+
+def test_non_watertight_mesh_warns_and_says_what_is_approximate(tmp_path):
+    v, f, uv = textured_box()
+    mesh = trimesh.Trimesh(v, f[:-2], process=False)  # one face of the box missing
+    path = tmp_path / "open.ply"
+    mesh.export(path)
+    result = import_model(path)
+    assert any("not watertight" in w and "SDF" in w for w in result.warnings)
+    assert any("not watertight" in n for n in result.model.notes)
+
+
+def test_failed_add_leaves_catalog_untouched(tmp_path):
+    catalog = Catalog(tmp_path / "cache")
+    catalog.add(import_model(write_textured_obj(tmp_path / "box")).model)
+    before = sorted(p.name for p in catalog.root.rglob("*"))
+    with pytest.raises(CatalogError, match="already exists"):
+        catalog.add(import_model(write_textured_obj(tmp_path / "box2"), name="box").model)
+    with pytest.raises(CatalogError, match="built-in"):
+        catalog.add(import_model(write_textured_obj(tmp_path / "b3"), name="mug").model)
+    assert sorted(p.name for p in catalog.root.rglob("*")) == before
+
+
+def test_cli_add_bad_input_is_one_line_and_writes_nothing(tmp_path):
+    cache = tmp_path / "cache"
+    obj = write_textured_obj(tmp_path / "huge", scale=1000.0)
+    proc = subprocess.run(
+        [sys.executable, "-m", "selfpose", "objects", "add", str(obj), "--name", "huge", "--cache", str(cache)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and "--scale 0.001" in lines[0]
+    assert not (cache / "objects" / "huge").exists()
