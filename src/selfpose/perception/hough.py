@@ -1,0 +1,188 @@
+"""Hough voting for object centres, as in PoseCNN.
+
+Every pixel labelled with an object class carries a predicted unit vector
+pointing towards that object's centre in the image. Each pixel casts a ray
+along its vector; rays of one object meet at its centre, so peaks of the ray
+accumulator are centre candidates. A candidate's inliers (pixels whose vector
+points at it within an angle) give the instance mask and box; a least-squares
+intersection of the inlier rays refines the centre below a pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected object instance.
+
+    Attributes:
+        label: class index (1-based; 0 is background).
+        center: (u, v) image coordinates of the object centre, pixels.
+        box: (u_min, v_min, u_max, v_max) of the inlier pixels, pixels (inclusive).
+        score: share of the class's pixels that vote for this centre, in [0, 1]
+            (scaled by how many pixels voted, see :func:`hough_voting`).
+        mask: (H, W) bool instance mask (the inlier pixels).
+        depth: predicted depth of the centre in metres (median over inliers), or NaN.
+        votes: number of inlier pixels.
+    """
+
+    label: int
+    center: tuple[float, float]
+    box: tuple[int, int, int, int]
+    score: float
+    mask: np.ndarray
+    depth: float
+    votes: int
+
+
+def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], max_len: float, step: float) -> np.ndarray:
+    """Count rays (N, 2)+(N, 2) crossing each pixel of an (H, W) grid, sampled every ``step`` px."""
+    h, w = shape
+    ts = np.arange(step, max_len, step)
+    acc = np.zeros(h * w, np.float64)
+    chunk = max(1, 2_000_000 // max(len(ts), 1))
+    for s in range(0, len(points), chunk):
+        p = points[s : s + chunk, None, :] + dirs[s : s + chunk, None, :] * ts[None, :, None]
+        u = np.rint(p[..., 0]).astype(np.int64)
+        v = np.rint(p[..., 1]).astype(np.int64)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        # Each ray counts once per cell even when two samples fall into it.
+        cells = np.where(ok, v * w + u, -1)
+        cells = np.sort(cells, axis=1)
+        first = np.ones_like(cells, dtype=bool)
+        first[:, 1:] = cells[:, 1:] != cells[:, :-1]
+        keep = first & (cells >= 0)
+        acc += np.bincount(cells[keep], minlength=h * w)
+    return acc.reshape(h, w)
+
+
+def intersect_rays(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Least-squares point (2,) closest to the lines through points (N, 2) along unit dirs (N, 2)."""
+    # Minimise Σ |(I − n nᵀ)(c − p)|²  →  (Σ (I − n nᵀ)) c = Σ (I − n nᵀ) p
+    P = np.eye(2)[None] - dirs[:, :, None] * dirs[:, None, :]
+    A = P.sum(0)
+    b = np.einsum("nij,nj->i", P, points)
+    return np.linalg.solve(A, b)
+
+
+def hough_voting(
+    labels: np.ndarray,
+    directions: np.ndarray,
+    depth: np.ndarray | None = None,
+    *,
+    num_classes: int | None = None,
+    inlier_cos: float = 0.9,
+    min_votes: int = 20,
+    min_score: float = 0.1,
+    max_instances: int = 1,
+    stride: int = 1,
+    step: float = 1.0,
+) -> list[Detection]:
+    """Detect object instances from a label map and a centre-direction field.
+
+    Args:
+        labels: (H, W) int class per pixel, 0 = background.
+        directions: (H, W, 2) unit vectors (du, dv) from each pixel towards its object's centre.
+        depth: (H, W) predicted centre depth in metres per pixel, optional.
+        num_classes: classes to consider are 1..num_classes (default: all present).
+        inlier_cos: a pixel is an inlier of a centre if cos(angle(direction, centre − pixel)) ≥ this.
+        min_votes: fewest inlier pixels for a detection.
+        min_score: smallest score for a detection.
+        max_instances: most instances per class (peaks are taken greedily; inliers of a
+            found instance stop voting for the next).
+        stride: vote with every ``stride``-th pixel in each direction (speed).
+        step: sampling step along each ray, pixels.
+
+    Returns:
+        Detections sorted by class, then score (highest first).
+    """
+    labels = np.asarray(labels)
+    directions = np.asarray(directions, dtype=np.float64)
+    h, w = labels.shape
+    max_len = float(np.hypot(h, w))
+    classes = range(1, num_classes + 1) if num_classes is not None else [int(c) for c in np.unique(labels) if c > 0]
+    vv, uu = np.mgrid[0:h, 0:w]
+    detections: list[Detection] = []
+    for c in classes:
+        member = labels == c
+        if member.sum() < min_votes:
+            continue
+        remaining = member.copy()
+        for _ in range(max_instances):
+            sel = remaining.copy()
+            if stride > 1:
+                sub = np.zeros_like(sel)
+                sub[::stride, ::stride] = True
+                sel &= sub
+            pts = np.stack([uu[sel], vv[sel]], axis=1).astype(np.float64)
+            dirs = directions[sel]
+            norm = np.linalg.norm(dirs, axis=1, keepdims=True)
+            good = norm[:, 0] > 1e-6
+            pts, dirs = pts[good], dirs[good] / norm[good]
+            if len(pts) < max(min_votes // max(stride * stride, 1), 3):
+                break
+            acc = _accumulate(pts, dirs, (h, w), max_len, step)
+            peak = np.unravel_index(int(np.argmax(acc)), acc.shape)
+            centre = np.array([peak[1], peak[0]], dtype=np.float64)
+            # Inliers over all remaining class pixels (not just the voting subset).
+            inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
+            if inl.sum() >= 3:
+                ip = np.stack([uu[inl], vv[inl]], axis=1).astype(np.float64)
+                idirs = directions[inl]
+                idirs = idirs / np.maximum(np.linalg.norm(idirs, axis=1, keepdims=True), 1e-12)
+                try:
+                    refined = intersect_rays(ip, idirs)
+                    if np.all(np.isfinite(refined)) and np.linalg.norm(refined - centre) < 3.0:
+                        centre = refined
+                        inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
+                except np.linalg.LinAlgError:
+                    pass  # parallel rays: keep the accumulator peak
+            votes = int(inl.sum())
+            score = votes / max(int(member.sum()), 1)
+            if votes < min_votes or score < min_score:
+                break
+            us, vs = uu[inl], vv[inl]
+            d = float(np.median(depth[inl])) if depth is not None else float("nan")
+            detections.append(
+                Detection(
+                    label=int(c),
+                    center=(float(centre[0]), float(centre[1])),
+                    box=(int(us.min()), int(vs.min()), int(us.max()), int(vs.max())),
+                    score=float(score),
+                    mask=inl,
+                    depth=d,
+                    votes=votes,
+                )
+            )
+            remaining &= ~inl
+    detections.sort(key=lambda d: (d.label, -d.score))
+    return detections
+
+
+def _inliers(member, directions, uu, vv, centre, inlier_cos) -> np.ndarray:
+    to_c = np.stack([centre[0] - uu, centre[1] - vv], axis=-1)
+    dist = np.linalg.norm(to_c, axis=-1)
+    dn = np.linalg.norm(directions, axis=-1)
+    cos = (to_c * directions).sum(-1) / np.maximum(dist * dn, 1e-12)
+    # Pixels at the centre itself have no direction to agree with: count them in.
+    return member & ((cos >= inlier_cos) | (dist < 1.0))
+
+
+def centre_direction_field(instance_mask: np.ndarray, centres: dict[int, tuple[float, float]]) -> np.ndarray:
+    """Ground-truth training target: (H, W, 2) unit vectors from each pixel of instance i to ``centres[i]``.
+
+    Pixels outside every listed instance get (0, 0).
+    """
+    h, w = instance_mask.shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    field = np.zeros((h, w, 2))
+    for inst, (cu, cv) in centres.items():
+        m = instance_mask == inst
+        d = np.stack([cu - uu[m], cv - vv[m]], axis=-1)
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        field[m] = np.where(n > 1e-9, d / np.maximum(n, 1e-9), 0.0)
+    return field

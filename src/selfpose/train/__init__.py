@@ -1,0 +1,1 @@
+"""Training: checkpoints, logs, profiles, and the training loops of each network."""

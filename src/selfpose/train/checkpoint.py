@@ -1,0 +1,91 @@
+"""Checkpoints: plain state_dicts written atomically and loaded with ``weights_only=True``.
+
+A checkpoint file holds one dict::
+
+    {"format": 1, "kind": "segmentation", "meta": {...}, "model": state_dict,
+     "optimizer": state_dict | None, "step": int}
+
+``meta`` records what the network was built from (architecture settings, class
+names, model hashes), so a checkpoint that does not fit the network it is
+loaded into is refused with a message naming the file, never silently
+replaced by a random model.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from selfpose.cache import atomic_write_bytes
+
+FORMAT = 1
+
+
+class CheckpointError(Exception):
+    """A checkpoint is missing, corrupt, or does not match the network; the message names the file."""
+
+
+@dataclass
+class Checkpoint:
+    kind: str
+    meta: dict[str, Any]
+    model: dict[str, torch.Tensor]
+    optimizer: dict[str, Any] | None = None
+    step: int = 0
+
+
+def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
+    """Write ``ckpt`` to ``path`` via a temporary file and a rename (an interrupted write leaves the old one)."""
+    buf = io.BytesIO()
+    # meta goes through JSON so that only plain types end up in the file.
+    torch.save(
+        {
+            "format": FORMAT,
+            "kind": ckpt.kind,
+            "meta": json.loads(json.dumps(ckpt.meta)),
+            "model": ckpt.model,
+            "optimizer": ckpt.optimizer,
+            "step": int(ckpt.step),
+        },
+        buf,
+    )
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_checkpoint(path: str | Path, kind: str, expect_meta: dict[str, Any] | None = None) -> Checkpoint:
+    """Read a checkpoint of ``kind``; where ``expect_meta`` is given, each of its keys must match.
+
+    Raises:
+        CheckpointError: missing file, not a checkpoint, another kind, or mismatched settings.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for damaged files
+        raise CheckpointError(f"checkpoint {path} is corrupt or not a selfpose checkpoint ({type(e).__name__}); delete it to retrain") from e
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT or "model" not in raw:
+        raise CheckpointError(f"checkpoint {path} is not a selfpose checkpoint (format {raw.get('format') if isinstance(raw, dict) else '?'})")
+    if raw.get("kind") != kind:
+        raise CheckpointError(f"checkpoint {path} holds a {raw.get('kind')!r} network, not {kind!r}")
+    meta = raw.get("meta") or {}
+    for key, want in (expect_meta or {}).items():
+        if json.loads(json.dumps(want)) != meta.get(key):
+            raise CheckpointError(f"checkpoint {path} was trained with {key}={meta.get(key)!r}, but {want!r} is asked for; retrain or point to another file")
+    return Checkpoint(kind=kind, meta=meta, model=raw["model"], optimizer=raw.get("optimizer"), step=int(raw.get("step", 0)))
+
+
+def load_state(module: torch.nn.Module, ckpt: Checkpoint, path: str | Path) -> None:
+    """Load ``ckpt.model`` into ``module`` strictly; a shape or key mismatch names the file."""
+    try:
+        module.load_state_dict(ckpt.model, strict=True)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()
+        detail = first[1].strip() if len(first) > 1 else first[0]
+        raise CheckpointError(f"checkpoint {path} does not fit the network: {detail}") from e

@@ -1,0 +1,96 @@
+"""Rotation grid round trips and Hough voting on exact vector fields."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfpose.geometry import axis_angle
+from selfpose.perception.hough import centre_direction_field, hough_voting
+from selfpose.perception.rotation_grid import RotationGrid, decompose, rot_z, view_rotation
+
+
+@pytest.mark.parametrize("step", [10.0, 15.0, 30.0])
+def test_rotation_grid_round_trips_index_to_rotation_to_index(step):
+    grid = RotationGrid(step)
+    idx = np.arange(grid.size)
+    R = grid.rotations(idx)
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(grid.nearest(R), idx)
+
+
+def test_rotation_grid_sizes():
+    assert RotationGrid(5.0).shape == (36, 72, 72)
+    assert RotationGrid(10.0).size == 18 * 36 * 36
+    with pytest.raises(ValueError):
+        RotationGrid(7.0)
+
+
+def test_view_rotation_looks_at_the_object_with_z_up():
+    R = view_rotation(np.radians(60.0), np.radians(30.0))
+    d = np.array([np.sin(np.radians(60)) * np.cos(np.radians(30)), np.sin(np.radians(60)) * np.sin(np.radians(30)), np.cos(np.radians(60))])
+    # The object centre lies straight ahead: camera-frame direction to it is +z.
+    np.testing.assert_allclose(R @ (-d), [0, 0, 1], atol=1e-12)
+    # The object's +z axis points up in the image (negative image y).
+    assert (R @ [0, 0, 1])[1] < 0
+
+
+def test_decompose_inverts_random_rotations():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        R = axis_angle(rng.normal(size=3), rng.uniform(0, np.pi))
+        el, az, ip = decompose(R)
+        np.testing.assert_allclose(rot_z(ip) @ view_rotation(el, az), R, atol=1e-9)
+
+
+def test_nearest_cell_is_within_half_a_step_in_angle():
+    grid = RotationGrid(10.0)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        R = axis_angle(rng.normal(size=3), rng.uniform(0, np.pi))
+        el, az, ip = decompose(R)
+        if not (grid.step < el < np.pi - grid.step):
+            continue  # near the poles a cell spans a small azimuth circle; checked by the round trip
+        G = grid.rotations(grid.nearest(R))
+        angle = np.degrees(np.arccos(np.clip((np.trace(G.T @ R) - 1) / 2, -1, 1)))
+        assert angle <= 10.0 * np.sqrt(3) / 2 / np.sin(el) + 1e-6
+
+
+def _synthetic_scene():
+    h, w = 120, 160
+    labels = np.zeros((h, w), np.int64)
+    inst = np.zeros((h, w), np.int64)
+    vv, uu = np.mgrid[0:h, 0:w]
+    centres = {1: (40.3, 50.7), 2: (115.6, 70.2)}
+    # Instance 1 (class 3): a disc whose centre is off the mask's own centroid, partly truncated.
+    m1 = (uu - 35) ** 2 + (vv - 48) ** 2 < 22**2
+    m2 = (np.abs(uu - 112) < 25) & (np.abs(vv - 72) < 18)
+    labels[m1], inst[m1] = 3, 1
+    labels[m2], inst[m2] = 5, 2
+    return labels, inst, centres
+
+
+def test_hough_voting_recovers_exact_centres():
+    labels, inst, centres = _synthetic_scene()
+    field = centre_direction_field(inst, centres)
+    depth = np.where(inst == 1, 0.7, 0.9)
+    dets = {d.label: d for d in hough_voting(labels, field, depth)}
+    assert set(dets) == {3, 5}
+    np.testing.assert_allclose(dets[3].center, centres[1], atol=1e-6)
+    np.testing.assert_allclose(dets[5].center, centres[2], atol=1e-6)
+    assert dets[3].depth == pytest.approx(0.7)
+    assert dets[3].mask.sum() == (inst == 1).sum()
+    assert dets[5].box == (88, 55, 136, 89)
+
+
+def test_hough_voting_separates_two_instances_of_one_class_and_ignores_noise():
+    labels, inst, centres = _synthetic_scene()
+    labels[labels > 0] = 2
+    field = centre_direction_field(inst, centres)
+    rng = np.random.default_rng(0)
+    noisy = field + rng.normal(scale=0.05, size=field.shape) * (inst > 0)[..., None]
+    dets = hough_voting(labels, noisy, max_instances=3, stride=2)
+    assert len(dets) == 2
+    found = sorted(d.center for d in dets)
+    np.testing.assert_allclose(found, sorted(centres.values()), atol=0.5)
