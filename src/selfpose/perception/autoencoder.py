@@ -1,0 +1,83 @@
+"""Augmented auto-encoder (as in PoseRBPF / Sundermeyer et al.): RoI → code → clean rendering.
+
+The encoder maps a (3, S, S) RoI to a unit-normalised code (128-d by default);
+the decoder reconstructs the clean rendering of the object at the same
+rotation. Trained on augmented inputs (backgrounds, lights, occlusion,
+truncation, shifts, scale jitter, noise), the code depends on the object's
+rotation and little else, so a codebook of codes over a rotation grid turns a
+RoI into a rotation distribution.
+
+selfpose trains one auto-encoder per object, as PoseRBPF does: a new object
+(``selfpose objects add``) trains only its own network, and fine-tuning one
+object on self-labelled data cannot degrade another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class AutoencoderConfig:
+    """Architecture settings (stored in checkpoints)."""
+
+    roi_size: int = 64  # input/output side in pixels; a power of two ≥ 32
+    code_dim: int = 128
+    width: int = 32  # channels of the first conv; doubled at each stage, capped at 8× width
+
+    def to_meta(self) -> dict:
+        return asdict(self)
+
+    @property
+    def stages(self) -> int:
+        n = self.roi_size.bit_length() - 1
+        if 2**n != self.roi_size or self.roi_size < 32:
+            raise ValueError(f"roi_size must be a power of two ≥ 32, got {self.roi_size}")
+        return n - 2  # down to 4×4
+
+
+class Autoencoder(nn.Module):
+    """Input (B, 3, S, S) float in [0, 1]; ``encode`` → (B, D) unit codes; ``forward`` → (reconstruction, code)."""
+
+    def __init__(self, cfg: AutoencoderConfig):
+        super().__init__()
+        self.cfg = cfg
+        widths = [min(cfg.width * 2**i, cfg.width * 8) for i in range(cfg.stages)]
+        layers, cin = [], 3
+        for w in widths:
+            layers += [nn.Conv2d(cin, w, 5, stride=2, padding=2), nn.LeakyReLU(0.2, inplace=True)]
+            cin = w
+        self.encoder = nn.Sequential(*layers)
+        self.fc_enc = nn.Linear(cin * 16, cfg.code_dim)
+        self.fc_dec = nn.Linear(cfg.code_dim, cin * 16)
+        dec, rev = [], list(reversed(widths))
+        for i, w in enumerate(rev):
+            cout = rev[i + 1] if i + 1 < len(rev) else 3
+            dec.append(nn.ConvTranspose2d(w, cout, 4, stride=2, padding=1))
+            if i + 1 < len(rev):
+                dec.append(nn.LeakyReLU(0.2, inplace=True))
+        self.decoder = nn.Sequential(*dec)
+        self._bottleneck = cin
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.encoder(x - 0.5)
+        return F.normalize(self.fc_enc(h.flatten(1)), dim=1)
+
+    def decode(self, code: torch.Tensor) -> torch.Tensor:
+        h = self.fc_dec(code).view(-1, self._bottleneck, 4, 4)
+        return torch.sigmoid(self.decoder(F.leaky_relu(h, 0.2)))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        code = self.encode(x)
+        return self.decode(code), code
+
+
+def bootstrapped_l2(recon: torch.Tensor, target: torch.Tensor, keep: float = 0.25) -> torch.Tensor:
+    """Mean of the largest ``keep`` share of per-pixel squared errors (the AAE's bootstrapped loss)."""
+    err = ((recon - target) ** 2).sum(1).flatten(1)
+    k = max(1, int(err.shape[1] * keep))
+    return err.topk(k, dim=1).values.mean()

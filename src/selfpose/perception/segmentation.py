@@ -1,0 +1,157 @@
+"""PoseCNN-style segmentation and centre-voting network.
+
+For every pixel the network predicts a class (background or one of the
+objects), a unit vector (du, dv) towards the centre of the object the pixel
+belongs to, and that centre's depth. :func:`detect` turns these maps into
+detections by Hough voting (:mod:`selfpose.perception.hough`).
+
+The backbone is a small U-Net whose width and depth are settings: the
+``quick`` profile trains on a laptop CPU in minutes; the ``paper`` profile is
+the same code with more channels and larger images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from selfpose.perception.hough import Detection, hough_voting
+
+
+@dataclass(frozen=True)
+class SegmentationNetConfig:
+    """Architecture settings (stored in checkpoints so a mismatch is caught on load)."""
+
+    num_classes: int  # objects, without background
+    width: int = 16  # channels after the stem; doubled at each stage
+    stages: int = 3  # down-sampling stages after the stride-2 stem (input padded to a multiple of 2**(stages+1))
+    use_depth: bool = False  # feed the depth image as a fourth input channel
+
+    def to_meta(self) -> dict:
+        return asdict(self)
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class SegmentationNet(nn.Module):
+    """U-Net with three heads. Input (B, 3 or 4, H, W) float in [0, 1] (depth channel in metres / 2).
+
+    A stride-2 stem puts the U-Net at half resolution (4× less work on a CPU);
+    the heads are upsampled back to the input size.
+
+    Output dict: ``logits`` (B, C+1, H, W), ``direction`` (B, 2, H, W) unit vectors,
+    ``depth`` (B, 1, H, W) centre depth in metres.
+    """
+
+    def __init__(self, cfg: SegmentationNetConfig):
+        super().__init__()
+        self.cfg = cfg
+        cin = 4 if cfg.use_depth else 3
+        widths = [cfg.width * 2**i for i in range(cfg.stages + 1)]
+        self.stem = nn.Sequential(
+            nn.Conv2d(cin, widths[0], 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(widths[0]),
+            nn.ReLU(inplace=True),
+            _block(widths[0], widths[0]),
+        )
+        self.down = nn.ModuleList(_block(widths[i], widths[i + 1]) for i in range(cfg.stages))
+        self.up = nn.ModuleList(_block(widths[i + 1] + widths[i], widths[i]) for i in reversed(range(cfg.stages)))
+        self.head_cls = nn.Conv2d(widths[0], cfg.num_classes + 1, 1)
+        self.head_dir = nn.Conv2d(widths[0], 2, 1)
+        self.head_depth = nn.Conv2d(widths[0], 1, 1)
+        self.register_buffer("mean", torch.tensor([0.45, 0.45, 0.45, 0.5][:cin]).view(1, cin, 1, 1))
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        size = x.shape[-2:]
+        x = x - self.mean
+        skips = [self.stem(x)]
+        for down in self.down:
+            skips.append(down(F.max_pool2d(skips[-1], 2)))
+        y = skips.pop()
+        for up in self.up:
+            skip = skips.pop()
+            y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            y = up(torch.cat([y, skip], dim=1))
+        def full(t: torch.Tensor) -> torch.Tensor:
+            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
+
+        direction = F.normalize(full(self.head_dir(y)), dim=1, eps=1e-6)
+        depth = F.softplus(full(self.head_depth(y))) + 0.05
+        return {"logits": full(self.head_cls(y)), "direction": direction, "depth": depth}
+
+
+def segmentation_loss(
+    out: dict[str, torch.Tensor],
+    labels: torch.Tensor,
+    directions: torch.Tensor,
+    centre_depth: torch.Tensor,
+    class_weights: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Losses for one batch.
+
+    Args:
+        out: the network's output.
+        labels: (B, H, W) int64 class per pixel (0 background).
+        directions: (B, 2, H, W) target unit vectors (zero on background).
+        centre_depth: (B, H, W) target centre depth in metres (ignored on background).
+        class_weights: (C+1,) cross-entropy weights (background is most pixels).
+
+    Returns ``{"total", "class", "direction", "depth"}``.
+    """
+    ce = F.cross_entropy(out["logits"], labels, weight=class_weights)
+    fg = (labels > 0).unsqueeze(1).float()
+    n = fg.sum().clamp(min=1.0)
+    l_dir = (F.smooth_l1_loss(out["direction"], directions, reduction="none", beta=0.1) * fg).sum() / (2 * n)
+    l_depth = (torch.abs(out["depth"][:, 0] - centre_depth) * fg[:, 0]).sum() / n
+    total = ce + l_dir + 0.5 * l_depth
+    return {"total": total, "class": ce, "direction": l_dir, "depth": l_depth}
+
+
+@torch.no_grad()
+def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Run the network on one image.
+
+    Args:
+        rgb: (H, W, 3) uint8.
+        depth: (H, W) float32 metres, needed when the network uses depth.
+
+    Returns ``labels`` (H, W) int, ``probs`` (H, W, C+1) float32, ``direction`` (H, W, 2),
+    ``depth`` (H, W) centre depth in metres.
+    """
+    net.eval()
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div(255.0)[None]
+    if net.cfg.use_depth:
+        if depth is None:
+            raise ValueError("this segmentation network takes depth as input; pass the depth image")
+        x = torch.cat([x, torch.from_numpy(depth.astype(np.float32))[None, None] / 2.0], dim=1)
+    h, w = rgb.shape[:2]
+    m = 2 ** (net.cfg.stages + 1)
+    ph, pw = (-h) % m, (-w) % m
+    if ph or pw:
+        x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+    out = net(x)
+    probs = torch.softmax(out["logits"], dim=1)[0, :, :h, :w]
+    return {
+        "labels": probs.argmax(0).numpy(),
+        "probs": probs.permute(1, 2, 0).numpy(),
+        "direction": out["direction"][0, :, :h, :w].permute(1, 2, 0).numpy(),
+        "depth": out["depth"][0, 0, :h, :w].numpy(),
+    }
+
+
+def detect(prediction: dict[str, np.ndarray], num_classes: int, **voting) -> list[Detection]:
+    """Detections from :func:`predict`'s maps by Hough voting (keyword arguments go to :func:`hough_voting`)."""
+    return hough_voting(prediction["labels"], prediction["direction"], prediction["depth"], num_classes=num_classes, **voting)
