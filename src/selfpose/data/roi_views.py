@@ -1,0 +1,115 @@
+"""Training pairs for an object's auto-encoder: an augmented RoI and the clean rendering it must reconstruct.
+
+Both are rendered on the optical axis at ``render_depth`` through the RoI
+camera of :mod:`selfpose.perception.roi`, so the clean target is exactly what
+the codebook holds for that rotation. The input then gets what real RoIs have:
+random lights, a textured background, occluders, truncation, shifts and scale
+jitter (an imperfect particle), colour jitter, blur and noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from selfpose.data.backgrounds import random_texture
+from selfpose.data.synthetic import random_rotation
+from selfpose.geometry import make_transform
+from selfpose.objects.model import ObjectModel
+from selfpose.perception.roi import roi_intrinsics, roi_side
+from selfpose.render.lights import Light, Lighting
+
+CLEAN_LIGHTING = Lighting()  # the renderer's default: headlight plus ambient
+
+
+@dataclass(frozen=True)
+class RoiAugmentation:
+    shift: float = 0.08  # std of the RoI centre offset, share of the RoI side
+    scale: float = 0.08  # std of the log scale jitter
+    occlusion_prob: float = 0.5
+    max_occlusion: float = 0.4  # share of the RoI side an occluder spans at most
+    blur_prob: float = 0.3
+    noise_std: float = 6.0  # grey levels, upper bound
+
+
+class RoiViews:
+    """Deterministic batches of (input, target, rotation) for one object.
+
+    Batch ``b`` depends only on ``(seed, b)``. Images are (N, S, S, 3) uint8;
+    rotations (N, 3, 3) are ``R_cam_obj`` of the on-axis views.
+    """
+
+    def __init__(self, model: ObjectModel, roi_size: int, render_depth: float, seed: int = 0, augmentation: RoiAugmentation = RoiAugmentation(), renderer=None):
+        from selfpose.render.renderer import Renderer
+
+        self.model = model
+        self.size = int(roi_size)
+        self.render_depth = float(render_depth)
+        self.side = roi_side(model.diameter)
+        self.K = roi_intrinsics(self.size, self.side, self.render_depth)
+        self.seed = int(seed)
+        self.aug = augmentation
+        self.renderer = renderer or Renderer()
+        pool = np.random.default_rng([self.seed, 9_000_001])
+        self._textures = [random_texture(pool, 2 * self.size) for _ in range(32)]
+
+    def poses(self, rotations: np.ndarray) -> np.ndarray:
+        """T_cam_obj (N, 4, 4) on the optical axis at the render depth."""
+        return make_transform(rotations, np.tile([0.0, 0.0, self.render_depth], (len(rotations), 1)))
+
+    def clean(self, rotations: np.ndarray) -> np.ndarray:
+        """Clean target renderings (N, S, S, 3) uint8 on black."""
+        return self.renderer.render_batch(self.model, self.K, self.size, self.poses(rotations), CLEAN_LIGHTING).rgb
+
+    def batch(self, index: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, int(index)])
+        R = np.stack([random_rotation(rng) for _ in range(n)])
+        poses = self.poses(R)
+        target = self.renderer.render_batch(self.model, self.K, self.size, poses, CLEAN_LIGHTING).rgb
+        lit = self.renderer.render_batch(self.model, self.K, self.size, poses, self._random_lighting(rng))
+        inputs = np.stack([self._augment(rng, lit.rgb[i], lit.mask[i]) for i in range(n)])
+        return inputs, target, R
+
+    def _random_lighting(self, rng) -> Lighting:
+        lights = []
+        for _ in range(int(rng.integers(1, 4))):
+            pos = (rng.uniform(-1, 1), rng.uniform(-1, 0.5), rng.uniform(-0.2, 0.8))
+            tint = tuple(np.clip(1 + rng.normal(0, 0.08, 3), 0.7, 1.3))
+            lights.append(Light(position=pos, color=tint, intensity=float(rng.uniform(0.3, 1.0))))
+        return Lighting(lights=tuple(lights), ambient=float(rng.uniform(0.15, 0.55)))
+
+    def _augment(self, rng, rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        s, a = self.size, self.aug
+        # An imperfect RoI: the object shifted and scaled about the centre (large shifts truncate it).
+        c = (s - 1) / 2
+        scale = float(np.exp(rng.normal(0, a.scale)))
+        dx, dy = rng.normal(0, a.shift * s, 2)
+        M = np.array([[scale, 0, c - scale * c + dx], [0, scale, c - scale * c + dy]])
+        obj = cv2.warpAffine(rgb, M, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = cv2.warpAffine(mask, M, (s, s), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        tex = self._textures[int(rng.integers(len(self._textures)))]
+        ox, oy = rng.integers(0, tex.shape[0] - s, 2)
+        img = np.where(inside[..., None] > 0, obj, tex[oy : oy + s, ox : ox + s]).astype(np.float32)
+        if rng.random() < a.occlusion_prob:
+            img = self._occlude(rng, img)
+        img = (img - 128) * rng.uniform(0.8, 1.2) + 128 + rng.normal(0, 10)
+        img *= np.clip(1 + rng.normal(0, 0.06, 3), 0.8, 1.2)
+        if rng.random() < a.blur_prob:
+            img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 1.0))
+        img += rng.normal(0, rng.uniform(0, a.noise_std), img.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    def _occlude(self, rng, img: np.ndarray) -> np.ndarray:
+        s = self.size
+        span = rng.uniform(0.15, self.aug.max_occlusion) * s
+        cx, cy = rng.uniform(0, s, 2)
+        n = int(rng.integers(3, 7))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = rng.uniform(0.4, 1.0, n) * span
+        poly = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], 1).astype(np.int32)
+        layer = np.zeros((s, s), np.uint8)
+        cv2.fillPoly(layer, [poly], 1)
+        tex = self._textures[int(rng.integers(len(self._textures)))][:s, :s].astype(np.float32)
+        return np.where(layer[..., None] > 0, tex, img)

@@ -1,0 +1,83 @@
+"""Training profiles: one typed settings tree per scale, ``quick`` (a laptop CPU) and ``paper``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from selfpose.data.synthetic import SyntheticConfig
+from selfpose.perception.autoencoder import AutoencoderConfig
+
+QUICK_OBJECTS = ("tomato_soup_can", "cracker_box", "mustard_bottle", "mug", "foam_brick")
+
+
+@dataclass(frozen=True)
+class SegmentationTraining:
+    steps: int = 1500
+    batch_size: int = 8
+    lr: float = 2e-3
+    width: int = 16
+    stages: int = 3
+    checkpoint_every: int = 250
+    synthetic: SyntheticConfig = SyntheticConfig()
+
+
+@dataclass(frozen=True)
+class AutoencoderTraining:
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-3
+    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=16)
+    render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
+    checkpoint_every: int = 250
+
+
+@dataclass(frozen=True)
+class CodebookSettings:
+    step_deg: float = 10.0
+    batch_size: int = 512
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Everything a training run is built from; its fields end up in checkpoint metadata."""
+
+    name: str
+    objects: tuple[str, ...]
+    segmentation: SegmentationTraining = field(default_factory=SegmentationTraining)
+    autoencoder: AutoencoderTraining = field(default_factory=AutoencoderTraining)
+    codebook: CodebookSettings = field(default_factory=CodebookSettings)
+    seed: int = 0
+
+
+def quick() -> Profile:
+    """A few objects, small images and networks: minutes on 2 CPU cores."""
+    return Profile(name="quick", objects=QUICK_OBJECTS)
+
+
+def paper() -> Profile:
+    """The 20 objects and PoseRBPF-like sizes (128-px RoIs, 5° grid); hours on a CPU."""
+    from selfpose.objects.ycb import YCB_NAMES
+
+    return Profile(
+        name="paper",
+        objects=tuple(YCB_NAMES),
+        segmentation=SegmentationTraining(
+            steps=40_000,
+            batch_size=8,
+            width=32,
+            stages=4,
+            checkpoint_every=1000,
+            synthetic=replace(SyntheticConfig(), width=320, height=240, objects_per_scene=(1, 8)),
+        ),
+        autoencoder=AutoencoderTraining(steps=30_000, batch_size=64, net=AutoencoderConfig(roi_size=128, code_dim=128, width=32), checkpoint_every=1000),
+        codebook=CodebookSettings(step_deg=5.0),
+    )
+
+
+PROFILES = {"quick": quick, "paper": paper}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ValueError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")
+    return PROFILES[name]()

@@ -1,0 +1,145 @@
+"""Training the segmentation and centre-voting network on streamed synthetic scenes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from selfpose.data.synthetic import SceneSample, SyntheticScenes
+from selfpose.objects.model import ObjectModel
+from selfpose.perception.hough import centre_direction_field
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss
+from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
+from selfpose.train.log import TrainingLog
+from selfpose.train.profiles import SegmentationTraining
+from selfpose.train.store import network_dir
+
+KIND = "segmentation"
+BACKGROUND_WEIGHT = 0.5  # background is most pixels; halve its weight in the cross-entropy
+
+
+def segmentation_meta(models: list[ObjectModel], cfg: SegmentationTraining, seed: int) -> dict:
+    """Everything the trained network depends on (its cache key and checkpoint check)."""
+    return {
+        "classes": [m.name for m in models],
+        "model_hashes": [m.content_hash for m in models],
+        "net": net_config(models, cfg).to_meta(),
+        "training": {k: v for k, v in asdict(cfg).items() if k != "checkpoint_every"},
+        "seed": seed,
+    }
+
+
+def net_config(models: list[ObjectModel], cfg: SegmentationTraining) -> SegmentationNetConfig:
+    return SegmentationNetConfig(num_classes=len(models), width=cfg.width, stages=cfg.stages)
+
+
+def batch_tensors(samples: list[SceneSample]) -> dict[str, torch.Tensor]:
+    """Stack scene samples into training tensors (images in [0, 1], targets per pixel)."""
+    rgb = torch.from_numpy(np.stack([s.rgb for s in samples])).permute(0, 3, 1, 2).float().div(255.0)
+    labels = torch.from_numpy(np.stack([s.labels for s in samples]).astype(np.int64))
+    dirs, zs = [], []
+    for s in samples:
+        centres = {i + 1: o.center for i, o in enumerate(s.objects)}
+        dirs.append(centre_direction_field(s.instances, centres))
+        z = np.zeros(s.instances.shape, np.float32)
+        for i, o in enumerate(s.objects):
+            z[s.instances == i + 1] = o.T_cam_obj[2, 3]
+        zs.append(z)
+    directions = torch.from_numpy(np.stack(dirs).astype(np.float32)).permute(0, 3, 1, 2)
+    return {"rgb": rgb, "labels": labels, "directions": directions, "centre_depth": torch.from_numpy(np.stack(zs))}
+
+
+def train_segmentation(
+    models: list[ObjectModel],
+    cfg: SegmentationTraining,
+    *,
+    seed: int = 0,
+    cache_dir=None,
+    out_dir: Path | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    renderer=None,
+) -> Path:
+    """Train (or resume, or reuse) the segmentation network of ``models``; returns the checkpoint path.
+
+    The checkpoint is written every ``cfg.checkpoint_every`` steps and on
+    interruption, with the optimizer state, so a new call continues where the
+    last one stopped. Scene ``step × batch + b`` of the synthetic stream is used
+    at each step, so a resumed run sees the same data as an uninterrupted one.
+    """
+    from tqdm import tqdm
+
+    meta = segmentation_meta(models, cfg, seed)
+    out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, KIND, meta)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "segmentation.pt"
+    torch.manual_seed(seed)
+    net = SegmentationNet(net_config(models, cfg))
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    step = 0
+    if resume and ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path, KIND, expect_meta=meta)
+        load_state(net, ckpt, ckpt_path)
+        if ckpt.optimizer is not None:
+            opt.load_state_dict(ckpt.optimizer)
+        step = ckpt.step
+    if step >= cfg.steps:
+        return ckpt_path
+    log = TrainingLog(out_dir / "segmentation_log.jsonl", resume_from_step=step)
+    scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
+    weights = torch.ones(len(models) + 1)
+    weights[0] = BACKGROUND_WEIGHT
+
+    def save() -> None:
+        save_checkpoint(ckpt_path, Checkpoint(KIND, meta, net.state_dict(), opt.state_dict(), step))
+
+    net.train()
+    bar = tqdm(total=cfg.steps, initial=step, desc="train segmentation", unit="step", disable=not progress)
+    try:
+        while step < cfg.steps:
+            lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
+            for group in opt.param_groups:
+                group["lr"] = lr
+            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b) for b in range(cfg.batch_size)])
+            out = net(batch["rgb"])
+            losses = segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            opt.step()
+            step += 1
+            if step % 10 == 0 or step == cfg.steps:
+                log.log(step, **{k: v.item() for k, v in losses.items()})
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses['total'].item():.3f}")
+            if step % cfg.checkpoint_every == 0:
+                save()
+    except KeyboardInterrupt:
+        save()
+        raise
+    finally:
+        bar.close()
+    save()
+    log.plot(out_dir / "segmentation_loss.png", title=f"segmentation ({len(models)} objects)")
+    return ckpt_path
+
+
+def load_segmentation(path: str | Path, expect_meta: dict | None = None) -> tuple[SegmentationNet, dict]:
+    """The trained network in eval mode and its metadata; CheckpointError names the file on any mismatch."""
+    ckpt = load_checkpoint(path, KIND, expect_meta=expect_meta)
+    try:
+        net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
+    except (KeyError, TypeError) as e:
+        raise_checkpoint(path, f"has no usable network settings ({e})")
+    load_state(net, ckpt, path)
+    net.eval()
+    return net, ckpt.meta
+
+
+def raise_checkpoint(path, why: str):
+    from selfpose.train.checkpoint import CheckpointError
+
+    raise CheckpointError(f"checkpoint {path} {why}")
