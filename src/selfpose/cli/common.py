@@ -22,8 +22,9 @@ def user_error_types() -> tuple[type[BaseException], ...]:
     from selfpose.objects.catalog import CatalogError
     from selfpose.objects.importer import ImportProblem
     from selfpose.render.context import RendererUnavailable
+    from selfpose.train.checkpoint import CheckpointError
 
-    types: list[type[BaseException]] = [UserError, CatalogError, ImportProblem, RendererUnavailable]
+    types: list[type[BaseException]] = [UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError]
     try:
         from selfpose.world.errors import WorldError
 

@@ -26,7 +26,7 @@ def autoencoder_meta(model: ObjectModel, cfg: AutoencoderTraining, seed: int) ->
         "model_hash": model.content_hash,
         "net": cfg.net.to_meta(),
         "render_depth": cfg.render_depth,
-        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "net")},
+        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "net", "steps")},
         "seed": seed,
     }
 

@@ -76,9 +76,21 @@ def load_checkpoint(path: str | Path, kind: str, expect_meta: dict[str, Any] | N
         raise CheckpointError(f"checkpoint {path} holds a {raw.get('kind')!r} network, not {kind!r}")
     meta = raw.get("meta") or {}
     for key, want in (expect_meta or {}).items():
-        if json.loads(json.dumps(want)) != meta.get(key):
-            raise CheckpointError(f"checkpoint {path} was trained with {key}={meta.get(key)!r}, but {want!r} is asked for; retrain or point to another file")
+        want = json.loads(json.dumps(want))
+        if want != meta.get(key):
+            diff = _differences(meta.get(key), want, key)
+            raise CheckpointError(f"checkpoint {path} was trained with other settings ({'; '.join(diff[:3])}); retrain or point to another file")
     return Checkpoint(kind=kind, meta=meta, model=raw["model"], optimizer=raw.get("optimizer"), step=int(raw.get("step", 0)))
+
+
+def _differences(have: Any, want: Any, prefix: str) -> list[str]:
+    """Human-readable 'key: have → want' lines for nested dicts."""
+    if isinstance(have, dict) and isinstance(want, dict):
+        out = []
+        for k in sorted(set(have) | set(want), key=str):
+            out += _differences(have.get(k), want.get(k), f"{prefix}.{k}")
+        return out
+    return [] if have == want else [f"{prefix}: {have!r} → {want!r}"]
 
 
 def load_state(module: torch.nn.Module, ckpt: Checkpoint, path: str | Path) -> None:

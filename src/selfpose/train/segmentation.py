@@ -28,7 +28,7 @@ def segmentation_meta(models: list[ObjectModel], cfg: SegmentationTraining, seed
         "classes": [m.name for m in models],
         "model_hashes": [m.content_hash for m in models],
         "net": net_config(models, cfg).to_meta(),
-        "training": {k: v for k, v in asdict(cfg).items() if k != "checkpoint_every"},
+        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "steps")},
         "seed": seed,
     }
 

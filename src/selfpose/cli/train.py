@@ -1,0 +1,94 @@
+"""``selfpose train`` and ``selfpose codebook``: the perception networks of a profile."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from selfpose.cli.common import CacheOption, UserError
+
+app = typer.Typer(help="Train the perception networks on synthetic data.", no_args_is_help=True)
+codebook_app = typer.Typer(help="Codebooks of auto-encoder codes over the rotation grid.", no_args_is_help=True)
+
+ProfileOption = Annotated[str, typer.Option("--profile", help="quick (minutes on a laptop CPU) or paper (full sizes).")]
+StepsOption = Annotated[Optional[int], typer.Option("--steps", help="Override the profile's number of training steps.")]
+FreshOption = Annotated[bool, typer.Option("--fresh", help="Start from scratch instead of resuming a checkpoint.")]
+
+
+def _profile(name: str, objects: list[str] | None):
+    from selfpose.train.perception import with_objects
+    from selfpose.train.profiles import get_profile
+
+    try:
+        return with_objects(get_profile(name), objects)
+    except ValueError as e:
+        raise UserError(str(e)) from e
+
+
+@app.command("segmentation")
+def segmentation(
+    profile: ProfileOption = "quick",
+    objects: Annotated[Optional[list[str]], typer.Option("--object", help="Objects to learn (repeatable; default: the profile's).")] = None,
+    steps: StepsOption = None,
+    fresh: FreshOption = False,
+    cache: CacheOption = None,
+) -> None:
+    """Train the segmentation and centre-voting network on synthetic scenes (resumes by default)."""
+    from dataclasses import replace
+
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.perception import profile_models
+    from selfpose.train.segmentation import train_segmentation
+
+    prof = _profile(profile, objects)
+    cfg = prof.segmentation if steps is None else replace(prof.segmentation, steps=steps)
+    models = profile_models(prof, Catalog(cache))
+    path = train_segmentation(models, cfg, seed=prof.seed, cache_dir=cache, resume=not fresh)
+    typer.echo(f"segmentation network: {path}\nloss curves: {path.parent / 'segmentation_loss.png'}")
+
+
+@app.command("autoencoder")
+def autoencoder(
+    objects: Annotated[Optional[list[str]], typer.Argument(help="Objects (default: the profile's).")] = None,
+    profile: ProfileOption = "quick",
+    steps: StepsOption = None,
+    fresh: FreshOption = False,
+    cache: CacheOption = None,
+) -> None:
+    """Train one augmented auto-encoder per object (resumes by default)."""
+    from dataclasses import replace
+
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.autoencoder import train_autoencoder
+    from selfpose.train.perception import profile_models
+
+    prof = _profile(profile, objects)
+    cfg = prof.autoencoder if steps is None else replace(prof.autoencoder, steps=steps)
+    for model in profile_models(prof, Catalog(cache)):
+        path = train_autoencoder(model, cfg, seed=prof.seed, cache_dir=cache, resume=not fresh)
+        typer.echo(f"{model.name}: {path}")
+
+
+@codebook_app.command("build")
+def build(
+    objects: Annotated[Optional[list[str]], typer.Argument(help="Objects (default: the profile's).")] = None,
+    profile: ProfileOption = "quick",
+    cache: CacheOption = None,
+) -> None:
+    """Build (or find in the cache) the codebook of each object's trained auto-encoder."""
+    from selfpose.objects.catalog import Catalog
+    from selfpose.perception.codebook import cached_codebook, codebook_path
+    from selfpose.perception.rotation_grid import RotationGrid
+    from selfpose.train.autoencoder import autoencoder_meta, load_autoencoder
+    from selfpose.train.perception import autoencoder_checkpoint, profile_models
+
+    prof = _profile(profile, objects)
+    grid = RotationGrid(prof.codebook.step_deg)
+    for model in profile_models(prof, Catalog(cache)):
+        path = autoencoder_checkpoint(prof, model, cache)
+        if not path.exists():
+            raise UserError(f"no trained auto-encoder for {model.name} in profile {prof.name}; run `selfpose train autoencoder {model.name} --profile {prof.name}` first")
+        net, _ = load_autoencoder(path, expect_meta=autoencoder_meta(model, prof.autoencoder, prof.seed))
+        book = cached_codebook(model, net, grid, prof.autoencoder.render_depth, cache_dir=cache, progress=True)
+        typer.echo(f"{model.name}: {book.codes.shape[0]} codes ({grid.shape[0]}×{grid.shape[1]}×{grid.shape[2]}) → {codebook_path(cache, model, net, grid)}")

@@ -1,0 +1,109 @@
+"""Perception metrics against labelled images: segmentation F1, detection rate, rotation retrieval.
+
+Inputs are ground-truth labels (synthetic scenes, or the oracle in
+simulation) and the networks' outputs; nothing here feeds back into the pipeline.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from selfpose.perception.hough import Detection
+
+
+@dataclass
+class SegmentationScore:
+    """Pixel counts accumulated over a set of images, per class (index 0 = background)."""
+
+    classes: list[str]
+    tp: np.ndarray = field(default=None)  # type: ignore[assignment]
+    fp: np.ndarray = field(default=None)  # type: ignore[assignment]
+    fn: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        n = len(self.classes) + 1
+        self.tp = np.zeros(n, np.int64) if self.tp is None else self.tp
+        self.fp = np.zeros(n, np.int64) if self.fp is None else self.fp
+        self.fn = np.zeros(n, np.int64) if self.fn is None else self.fn
+
+    def add(self, predicted: np.ndarray, truth: np.ndarray) -> None:
+        """Accumulate one image's (H, W) predicted and true class maps."""
+        n = len(self.classes) + 1
+        conf = np.bincount(truth.ravel().astype(np.int64) * n + predicted.ravel().astype(np.int64), minlength=n * n).reshape(n, n)
+        tp = np.diag(conf)
+        self.tp += tp
+        self.fp += conf.sum(0) - tp
+        self.fn += conf.sum(1) - tp
+
+    def f1(self) -> dict[str, float]:
+        """Per-object F1 = 2TP / (2TP + FP + FN) over all accumulated pixels (objects that never appear: NaN)."""
+        out = {}
+        for i, name in enumerate(self.classes, start=1):
+            denom = 2 * self.tp[i] + self.fp[i] + self.fn[i]
+            out[name] = float(2 * self.tp[i] / denom) if self.tp[i] + self.fn[i] > 0 else float("nan")
+        return out
+
+    def mean_f1(self) -> float:
+        vals = [v for v in self.f1().values() if np.isfinite(v)]
+        return float(np.mean(vals)) if vals else float("nan")
+
+
+@dataclass(frozen=True)
+class GroundTruthObject:
+    """What detection is scored against: class label, true centre (px) and visible share."""
+
+    label: int
+    center: tuple[float, float]
+    visible_fraction: float
+
+
+@dataclass
+class DetectionScore:
+    """Share of sufficiently visible objects found with a centre error under ``max_error_px``."""
+
+    max_error_px: float = 10.0
+    min_visible: float = 0.3
+    pixel_scale: float = 1.0  # multiply errors by this to express them in another resolution's pixels
+    found: int = 0
+    total: int = 0
+    errors: list[float] = field(default_factory=list)
+
+    def add(self, detections: Sequence[Detection], truth: Sequence[GroundTruthObject]) -> None:
+        for obj in truth:
+            if obj.visible_fraction < self.min_visible:
+                continue
+            self.total += 1
+            cands = [d for d in detections if d.label == obj.label]
+            if not cands:
+                continue
+            err = min(np.hypot(d.center[0] - obj.center[0], d.center[1] - obj.center[1]) for d in cands) * self.pixel_scale
+            self.errors.append(float(err))
+            if err < self.max_error_px:
+                self.found += 1
+
+    @property
+    def rate(self) -> float:
+        return self.found / self.total if self.total else float("nan")
+
+
+@dataclass
+class RetrievalScore:
+    """Share of RoIs whose best codebook entry is within ``max_error_deg`` of the truth (symmetry-aware)."""
+
+    max_error_deg: float = 15.0
+    errors_deg: list[float] = field(default_factory=list)
+
+    def add(self, error_rad: float) -> None:
+        self.errors_deg.append(float(np.degrees(error_rad)))
+
+    @property
+    def rate(self) -> float:
+        e = np.asarray(self.errors_deg)
+        return float((e < self.max_error_deg).mean()) if len(e) else float("nan")
+
+    @property
+    def median_deg(self) -> float:
+        return float(np.median(self.errors_deg)) if self.errors_deg else float("nan")

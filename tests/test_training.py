@@ -1,0 +1,136 @@
+"""Perception training with tiny settings: losses fall, a tiny network overfits, checkpoints fail loudly."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from selfpose.data.backgrounds import random_texture
+from selfpose.data.synthetic import SyntheticConfig, SyntheticScenes, textured_model
+from selfpose.evaluate.perception import SegmentationScore
+from selfpose.perception.autoencoder import AutoencoderConfig
+from selfpose.perception.codebook import build_codebook, encode_images, rotate_in_plane
+from selfpose.perception.rotation_grid import RotationGrid, rot_z
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, predict, segmentation_loss
+from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
+from selfpose.train.checkpoint import CheckpointError
+from selfpose.train.profiles import AutoencoderTraining, SegmentationTraining
+from selfpose.train.segmentation import batch_tensors, load_segmentation, train_segmentation
+
+TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
+
+
+@pytest.fixture(scope="module")
+def boxes():
+    rng = np.random.default_rng(3)
+    sizes = [(0.08, 0.05, 0.12), (0.06, 0.06, 0.06)]
+    return [textured_model(f"box{i}", trimesh.creation.box(extents=s), random_texture(rng, 64)) for i, s in enumerate(sizes)]
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    from selfpose.render.renderer import Renderer
+
+    with Renderer() as r:
+        yield r
+
+
+def _loss_curve(path):
+    import json
+
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_segmentation_training_lowers_the_loss_and_resumes(tmp_path, boxes, renderer):
+    cfg = SegmentationTraining(steps=40, batch_size=4, width=8, stages=2, checkpoint_every=20, synthetic=TINY_SCENES)
+    ckpt = train_segmentation(boxes, replace(cfg, steps=20), out_dir=tmp_path, progress=False, renderer=renderer)
+    first = _loss_curve(tmp_path / "segmentation_log.jsonl")
+    assert [r["step"] for r in first] == [10, 20]
+    # Resuming continues from step 20 (same data indices), it does not start over.
+    ckpt = train_segmentation(boxes, cfg, out_dir=tmp_path, progress=False, renderer=renderer)
+    rows = _loss_curve(tmp_path / "segmentation_log.jsonl")
+    assert [r["step"] for r in rows] == [10, 20, 30, 40]
+    assert np.mean([r["total"] for r in rows[2:]]) < rows[0]["total"]
+    assert (tmp_path / "segmentation_loss.png").stat().st_size > 1000
+    net, meta = load_segmentation(ckpt)
+    assert meta["classes"] == ["box0", "box1"]
+    assert isinstance(net, SegmentationNet)
+
+
+def test_tiny_segmentation_network_overfits_eight_images(boxes, renderer):
+    torch.manual_seed(0)
+    scenes = SyntheticScenes(boxes, TINY_SCENES, seed=5, renderer=renderer)
+    samples = [scenes.sample(i) for i in range(8)]
+    batch = batch_tensors(samples)
+    net = SegmentationNet(SegmentationNetConfig(num_classes=2, width=16, stages=2))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    net.train()
+    for _ in range(250):
+        out = net(batch["rgb"])
+        loss = segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"])["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    score = SegmentationScore(["box0", "box1"])
+    for s in samples:
+        score.add(predict(net, s.rgb)["labels"], s.labels)
+    assert score.mean_f1() >= 0.9, score.f1()
+
+
+def test_autoencoder_training_lowers_the_reconstruction_loss(tmp_path, boxes, renderer):
+    cfg = AutoencoderTraining(steps=30, batch_size=8, net=AutoencoderConfig(roi_size=32, code_dim=16, width=8), checkpoint_every=30)
+    path = train_autoencoder(boxes[0], cfg, out_dir=tmp_path, progress=False, renderer=renderer)
+    rows = _loss_curve(tmp_path / "autoencoder_log.jsonl")
+    assert rows[-1]["reconstruction"] < rows[0]["reconstruction"]
+    net, meta = load_autoencoder(path)
+    assert meta["object"] == "box0" and net.cfg.code_dim == 16
+
+
+def test_codebook_in_plane_entries_match_direct_renderings(boxes, renderer):
+    torch.manual_seed(0)
+    from selfpose.perception.autoencoder import Autoencoder
+
+    net = Autoencoder(AutoencoderConfig(roi_size=32, code_dim=16, width=8))
+    grid = RotationGrid(30.0)
+    book = build_codebook(boxes[0], net, grid, render_depth=0.5, renderer=renderer)
+    assert book.codes.shape == (grid.size, 16)
+    np.testing.assert_allclose(np.linalg.norm(book.codes, axis=1), 1.0, atol=1e-5)
+    # Rotating a rendered RoI by ψ equals rendering the object turned by Rz(ψ) in the camera.
+    from selfpose.data.roi_views import CLEAN_LIGHTING
+    from selfpose.geometry import make_transform
+    from selfpose.perception.roi import roi_intrinsics, roi_side
+
+    K = roi_intrinsics(64, roi_side(boxes[0].diameter), 0.5)
+    R = grid.view_rotations()[7]
+    psi = np.radians(60.0)
+    poses = make_transform(np.stack([R, rot_z(psi) @ R]), np.tile([0, 0, 0.5], (2, 1)))
+    imgs = renderer.render_batch(boxes[0], K, 64, poses, CLEAN_LIGHTING).rgb
+    rotated = rotate_in_plane(imgs[:1], psi)[0].astype(float)
+    direct = imgs[1].astype(float)
+    assert np.abs(rotated - direct).mean() < 4.0  # grey levels: resampling only
+    # and the codebook holds exactly the code of the view it claims.
+    view = 7
+    idx = np.ravel_multi_index(np.unravel_index(view, grid.shape[:2]) + (2,), grid.shape)
+    np.testing.assert_allclose(grid.rotations(idx), rot_z(2 * grid.step) @ R, atol=1e-12)
+
+
+def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_path, boxes, renderer):
+    cfg = SegmentationTraining(steps=2, batch_size=2, width=8, stages=2, synthetic=TINY_SCENES)
+    good = train_segmentation(boxes, cfg, out_dir=tmp_path / "a", progress=False, renderer=renderer)
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(good.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="corrupt.pt"):
+        load_segmentation(bad)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_segmentation(tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError, match="not 'autoencoder'"):
+        load_autoencoder(good)
+    with pytest.raises(CheckpointError, match=r"segmentation\.pt.*classes"):
+        load_segmentation(good, expect_meta={"classes": ["box0", "something_else"]})
+    # Resuming into a run with other settings refuses instead of silently restarting.
+    with pytest.raises(CheckpointError, match="segmentation.pt"):
+        train_segmentation(boxes, replace(cfg, width=16), out_dir=tmp_path / "a", progress=False, renderer=renderer)
