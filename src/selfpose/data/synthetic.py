@@ -200,7 +200,9 @@ class SyntheticScenes:
             i += 1
 
     # -- one scene -------------------------------------------------------------------------------
-    def sample(self, index: int) -> SceneSample:
+    def sample(self, index: int, visibility: bool = True) -> SceneSample:
+        """Scene ``index``. ``visibility=False`` skips the per-object silhouette renders behind
+        ``SceneObject.visible_fraction`` (left NaN), which training does not need."""
         cfg = self.config
         rng = np.random.default_rng([self.seed, int(index)])
         k = int(rng.integers(cfg.objects_per_scene[0], min(cfg.objects_per_scene[1], len(self.models)) + 1))
@@ -241,7 +243,11 @@ class SyntheticScenes:
             inst = i + 1
             labels[instances == inst] = idx + 1
             visible = int((instances == inst).sum())
-            alone = int((self.renderer.render(self.K, size, [(model, T_cam_obj)], Lighting.flat()).mask > 0).sum())
+            if visibility:
+                alone = int((self.renderer.render(self.K, size, [(model, T_cam_obj)], Lighting.flat()).mask > 0).sum())
+                fraction = visible / alone if alone else 0.0
+            else:
+                fraction = float("nan")
             t = T_cam_obj[:3, 3]
             uv = self.K @ t
             objects.append(
@@ -250,7 +256,7 @@ class SyntheticScenes:
                     label=int(idx + 1),
                     T_cam_obj=T_cam_obj,
                     center=(float(uv[0] / uv[2]), float(uv[1] / uv[2])),
-                    visible_fraction=visible / alone if alone else 0.0,
+                    visible_fraction=fraction,
                     pixels=visible,
                 )
             )

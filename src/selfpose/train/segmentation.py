@@ -104,7 +104,7 @@ def train_segmentation(
             lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
             for group in opt.param_groups:
                 group["lr"] = lr
-            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b) for b in range(cfg.batch_size)])
+            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)])
             out = net(batch["rgb"])
             losses = segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
             opt.zero_grad(set_to_none=True)

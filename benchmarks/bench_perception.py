@@ -1,0 +1,169 @@
+"""Perception benchmark: train a profile's networks (or reuse them) and score them against ground truth.
+
+Prints, for synthetic test scenes never seen in training and for snapshots of
+the simulated world (whose appearance differs):
+
+- mean per-pixel F1 over objects, and per object;
+- detection: share of objects at least 30% visible found with a centre error under 10 px (640×480 pixels);
+- rotation retrieval: share of RoIs (cut at the true centre and depth) whose best codebook
+  entry is within 15° of the truth, symmetry-aware.
+
+Usage: python benchmarks/bench_perception.py [--profile quick] [--scenes 60] [--snapshots 12] [--json out/perception.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from selfpose.evaluate.perception import DetectionScore, GroundTruthObject, RetrievalScore, SegmentationScore
+from selfpose.evaluate.pose_error import rotation_error
+from selfpose.objects.catalog import Catalog
+from selfpose.perception.codebook import encode_images
+from selfpose.perception.detector import ObjectDetector
+from selfpose.perception.roi import crop_roi, ray_rotation, roi_side
+from selfpose.train.perception import PerceptionModels, train_perception
+from selfpose.train.profiles import get_profile
+
+
+class Scores:
+    def __init__(self, classes):
+        self.seg = SegmentationScore(classes)
+        self.det = DetectionScore(max_error_px=10.0, min_visible=0.3)
+        self.rot = {c: RetrievalScore(15.0) for c in classes}
+
+    def summary(self) -> dict:
+        per_rot = {c: s.rate for c, s in self.rot.items() if s.errors_deg}
+        all_err = [e for s in self.rot.values() for e in s.errors_deg]
+        return {
+            "mean_f1": self.seg.mean_f1(),
+            "f1": self.seg.f1(),
+            "detection_rate": self.det.rate,
+            "detection_objects": self.det.total,
+            "median_centre_error_px": float(np.median(self.det.errors)) if self.det.errors else float("nan"),
+            "rotation_within_15deg": float(np.mean(np.asarray(all_err) < 15.0)) if all_err else float("nan"),
+            "rotation_rois": len(all_err),
+            "rotation_per_object": per_rot,
+        }
+
+
+def score_frame(scores: Scores, perception: PerceptionModels, detector: ObjectDetector, rgb, K, truth_labels, truth_objects):
+    """truth_objects: list of (name, T_cam_obj, center (u, v), visible_fraction)."""
+    seg = detector(rgb)
+    scores.seg.add(seg.labels, truth_labels)
+    gts = [GroundTruthObject(perception.classes.index(n) + 1, c, vis) for n, _, c, vis in truth_objects]
+    scores.det.add(seg.detections, gts)
+    for name, T, (u, v), vis in truth_objects:
+        if vis < 0.3:
+            continue
+        model = perception.models[name]
+        net = perception.autoencoders[name]
+        book = perception.codebooks[name]
+        z = float(T[2, 3])
+        roi = crop_roi(rgb, K, u, v, z, roi_side(model.diameter), net.cfg.roi_size)
+        code = encode_images(net, roi[None])
+        R_virt_obj = book.grid.rotations(book.best(code)[0])
+        R_est = ray_rotation(K, u, v) @ R_virt_obj
+        scores.rot[name].add(rotation_error(R_est, T[:3, :3], model))
+
+
+def synthetic_scores(perception: PerceptionModels, profile, n_scenes: int, renderer) -> dict:
+    from selfpose.data.synthetic import SyntheticScenes
+
+    cfg = replace(profile.segmentation.synthetic, width=640, height=480)
+    scenes = SyntheticScenes(list(perception.models.values()), cfg, seed=profile.seed + 10_000, renderer=renderer)
+    detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
+    scores = Scores(perception.classes)
+    for i in range(n_scenes):
+        s = scenes.sample(i)
+        objs = [(o.name, o.T_cam_obj, o.center, o.visible_fraction) for o in s.objects]
+        score_frame(scores, perception, detector, s.rgb, s.K, s.labels, objs)
+    return scores.summary()
+
+
+def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalog) -> dict | None:
+    try:
+        from selfpose.world import make_world  # the simulated cell (issue 3)
+    except ImportError:
+        return None
+    return _world_scores(perception, profile, n_snapshots, catalog, make_world)
+
+
+def _world_scores(perception, profile, n_snapshots, catalog, make_world) -> dict:
+    from selfpose.world.config import WorldConfig
+
+    detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
+    scores = Scores(perception.classes)
+    names = list(perception.classes)
+    for i in range(n_snapshots):
+        world = make_world(WorldConfig(seed=profile.seed + 20_000 + i), catalog)
+        try:
+            rng = np.random.default_rng(i)
+            k = int(rng.integers(2, min(5, len(names)) + 1))
+            chosen = list(rng.choice(names, size=k, replace=False))
+            world.workspace.present(chosen)
+            world.robot.look_at_workspace() if hasattr(world.robot, "look_at_workspace") else None
+            frame = world.camera.capture()
+            truth = world.oracle.frame_truth(frame)
+            labels = np.zeros(frame.rgb.shape[:2], np.int64)
+            objs = []
+            for obj in truth.objects:
+                if obj.name not in names:
+                    continue
+                labels[truth.instance_mask == obj.instance_id] = names.index(obj.name) + 1
+                objs.append((obj.name, obj.T_cam_obj, obj.center_px, obj.visible_fraction))
+            score_frame(scores, perception, detector, frame.rgb, frame.K, labels, objs)
+        finally:
+            world.close()
+    return scores.summary()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--scenes", type=int, default=60)
+    ap.add_argument("--snapshots", type=int, default=12)
+    ap.add_argument("--json", type=Path, default=Path("out/bench_perception.json"))
+    args = ap.parse_args()
+
+    from selfpose.render.renderer import Renderer
+
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch threads {__import__('torch').get_num_threads()}")
+    profile = get_profile(args.profile)
+    catalog = Catalog()
+    renderer = Renderer()
+    t0 = time.perf_counter()
+    perception = train_perception(profile, catalog, renderer=renderer, progress=True)
+    train_s = time.perf_counter() - t0
+    print(f"profile {profile.name}: {len(profile.objects)} objects; training + codebooks (or cache reuse) took {train_s / 60:.1f} min")
+    result = {"profile": profile.name, "objects": list(profile.objects), "train_minutes": train_s / 60}
+    t0 = time.perf_counter()
+    result["synthetic"] = synthetic_scores(perception, profile, args.scenes, renderer)
+    print(f"synthetic test scenes ({args.scenes}, evaluated in {time.perf_counter() - t0:.0f} s)")
+    _print(result["synthetic"])
+    world = world_scores(perception, profile, args.snapshots, catalog)
+    if world is not None:
+        result["world"] = world
+        print(f"world snapshots ({args.snapshots})")
+        _print(world)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.json}")
+
+
+def _print(s: dict) -> None:
+    print(f"  mean F1 {s['mean_f1']:.3f}   detection {s['detection_rate']:.1%} of {s['detection_objects']} (median centre error {s['median_centre_error_px']:.1f} px)   rotation ≤15° {s['rotation_within_15deg']:.1%} of {s['rotation_rois']} RoIs")
+    for name, f1 in s["f1"].items():
+        rot = s["rotation_per_object"].get(name, float("nan"))
+        print(f"    {name:20s} F1 {f1:.3f}   rotation ≤15° {rot:.1%}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""Object detection on camera frames: resize to the network's input, segment, vote, scale back."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from selfpose.perception.hough import Detection
+from selfpose.perception.segmentation import SegmentationNet, detect, predict
+
+
+@dataclass
+class FrameSegmentation:
+    """Network output on one frame, at the frame's resolution.
+
+    labels (H, W) int class per pixel (0 background); detections with centres,
+    boxes and masks in frame pixels.
+    """
+
+    labels: np.ndarray
+    detections: list[Detection]
+
+
+class ObjectDetector:
+    """Runs a :class:`SegmentationNet` on frames of any size.
+
+    The frame is resized (area averaging) to ``input_size`` (W, H), the size the
+    network was trained at; Hough voting runs there; centres, boxes and masks are
+    mapped back to the frame's pixels.
+    """
+
+    def __init__(self, net: SegmentationNet, classes: list[str], input_size: tuple[int, int], **voting):
+        self.net = net
+        self.classes = list(classes)
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.voting = {"min_votes": 10, **voting}
+
+    def __call__(self, rgb: np.ndarray) -> FrameSegmentation:
+        """Segment and detect in ``rgb`` (H, W, 3) uint8."""
+        h, w = rgb.shape[:2]
+        iw, ih = self.input_size
+        small = rgb if (w, h) == (iw, ih) else cv2.resize(rgb, (iw, ih), interpolation=cv2.INTER_AREA)
+        pred = predict(self.net, small)
+        dets = detect(pred, num_classes=len(self.classes), **self.voting)
+        sx, sy = w / iw, h / ih
+        labels = pred["labels"] if (w, h) == (iw, ih) else cv2.resize(pred["labels"].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.int64)
+        scaled = []
+        for d in dets:
+            mask = d.mask if (w, h) == (iw, ih) else cv2.resize(d.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+            # Pixel centres: u_full = (u_small + 0.5) · s − 0.5.
+            cu = (d.center[0] + 0.5) * sx - 0.5
+            cv_ = (d.center[1] + 0.5) * sy - 0.5
+            box = (int(d.box[0] * sx), int(d.box[1] * sy), int((d.box[2] + 1) * sx) - 1, int((d.box[3] + 1) * sy) - 1)
+            scaled.append(replace(d, center=(cu, cv_), box=box, mask=mask))
+        return FrameSegmentation(labels=labels, detections=scaled)
+
+    def name_of(self, label: int) -> str:
+        return self.classes[label - 1]
