@@ -98,8 +98,8 @@ def test_imported_object_lands_in_catalog_and_renders(tmp_path):
     loaded = again.get("box")
     assert loaded.content_hash == model.content_hash
     K = intrinsics(200, 200, 63.5, 63.5)
-    with Renderer(128, 128) as renderer:
-        out = renderer.render(K, [(loaded, make_transform(np.eye(3), [0, 0, 0.5]))])
+    with Renderer() as renderer:
+        out = renderer.render(K, (128, 128), [(loaded, make_transform(np.eye(3), [0, 0, 0.5]))])
     assert out.mask.sum() > 500
     colours = out.rgb[out.mask > 0].reshape(-1, 3).astype(float)
     # The checkerboard's red and blue both show.

@@ -49,11 +49,11 @@ def render_views(
     f = 0.5 * size / np.tan(np.radians(fov) / 2)
     K = intrinsics(f, f, (size - 1) / 2, (size - 1) / 2)
     own = renderer is None
-    renderer = renderer or Renderer(size, size)
+    renderer = renderer or Renderer()
     try:
         images = []
         for az in azimuths_deg:
-            out = renderer.render(K, [(model, view_pose(model, az, elevation_deg, fov))], material=material)
+            out = renderer.render(K, (size, size), [(model, view_pose(model, az, elevation_deg, fov))], material=material)
             rgb = out.rgb.copy()
             rgb[out.mask == 0] = BACKGROUND
             images.append(rgb)
@@ -79,7 +79,7 @@ def object_sheet(model: ObjectModel, view_size: int = 256, azimuths_deg: Sequenc
     draw.text((8, 6), model.name, fill="black", font=_font(22))
     facts = f"{ext} mm   {model.mass:.3f} kg   symmetry {model.symmetry.value}   {len(model.faces)} triangles   hash {model.short_hash}"
     draw.text((8, 34), facts, fill=(60, 60, 60), font=_font(13))
-    renderer = Renderer(view_size, view_size)
+    renderer = Renderer()
     try:
         for row, material in enumerate(("catalog", "physical")):
             y = title_h + row * view_size
@@ -107,7 +107,7 @@ def catalog_sheet(
     rows = max(1, -(-len(models) // columns))
     sheet = Image.new("RGB", (columns * tile, rows * (tile + label_h)), "white")
     draw = ImageDraw.Draw(sheet)
-    renderer = Renderer(tile, tile)
+    renderer = Renderer()
     try:
         for i, model in enumerate(tqdm(models, desc=f"contact sheet ({material})", unit="obj", disable=not progress)):
             (rgb,) = render_views(model, [30.0], size=tile, material=material, renderer=renderer)
