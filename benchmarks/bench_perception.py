@@ -88,40 +88,43 @@ def synthetic_scores(perception: PerceptionModels, profile, n_scenes: int, rende
     return scores.summary()
 
 
-def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalog) -> dict | None:
-    try:
-        from selfpose.world import make_world  # the simulated cell (issue 3)
-    except ImportError:
-        return None
-    return _world_scores(perception, profile, n_snapshots, catalog, make_world)
+def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalog) -> dict:
+    """Snapshots of the simulated world: 2–5 of the profile's objects, camera at 55° and 0.5 m, a random azimuth."""
+    import math
 
-
-def _world_scores(perception, profile, n_snapshots, catalog, make_world) -> dict:
+    from selfpose.collect.waypoints import ring_waypoints
+    from selfpose.geometry import project
     from selfpose.world.config import WorldConfig
+    from selfpose.world.errors import UnreachablePose
+    from selfpose.world.factory import make_world
 
     detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
     scores = Scores(perception.classes)
     names = list(perception.classes)
     for i in range(n_snapshots):
-        world = make_world(WorldConfig(seed=profile.seed + 20_000 + i), catalog)
-        try:
-            rng = np.random.default_rng(i)
+        rng = np.random.default_rng(profile.seed + 20_000 + i)
+        with make_world(WorldConfig(seed=profile.seed + 20_000 + i), catalog) as world:
             k = int(rng.integers(2, min(5, len(names)) + 1))
-            chosen = list(rng.choice(names, size=k, replace=False))
-            world.workspace.present(chosen)
-            world.robot.look_at_workspace() if hasattr(world.robot, "look_at_workspace") else None
+            world.workspace.present(names=list(rng.choice(names, size=k, replace=False)), seed=i)
+            target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
+            az = math.radians(rng.uniform(100, 260))
+            wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(az, az))[0]
+            try:
+                world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
+            except UnreachablePose:
+                continue
             frame = world.camera.capture()
-            truth = world.oracle.frame_truth(frame)
+            truth = world.oracle.truth(frame)
             labels = np.zeros(frame.rgb.shape[:2], np.int64)
             objs = []
-            for obj in truth.objects:
-                if obj.name not in names:
-                    continue
-                labels[truth.instance_mask == obj.instance_id] = names.index(obj.name) + 1
-                objs.append((obj.name, obj.T_cam_obj, obj.center_px, obj.visible_fraction))
+            for inst, name in truth.names.items():
+                visible = truth.mask(inst)
+                labels[visible] = names.index(name) + 1
+                full = int(world.oracle.full_mask(frame, inst).sum())
+                T = truth.T_cam_obj[inst]
+                centre = tuple(project(truth.K, T[:3, 3][None])[0])
+                objs.append((name, T, centre, visible.sum() / full if full else 0.0))
             score_frame(scores, perception, detector, frame.rgb, frame.K, labels, objs)
-        finally:
-            world.close()
     return scores.summary()
 
 
@@ -148,10 +151,11 @@ def main() -> None:
     result["synthetic"] = synthetic_scores(perception, profile, args.scenes, renderer)
     print(f"synthetic test scenes ({args.scenes}, evaluated in {time.perf_counter() - t0:.0f} s)")
     _print(result["synthetic"])
-    world = world_scores(perception, profile, args.snapshots, catalog)
-    if world is not None:
+    if args.snapshots > 0:
+        t0 = time.perf_counter()
+        world = world_scores(perception, profile, args.snapshots, catalog)
         result["world"] = world
-        print(f"world snapshots ({args.snapshots})")
+        print(f"world snapshots ({args.snapshots}, evaluated in {time.perf_counter() - t0:.0f} s)")
         _print(world)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2))

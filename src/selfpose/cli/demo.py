@@ -15,20 +15,61 @@ PROFILES = ("quick", "paper")
 def demo(
     profile: Annotated[str, typer.Option(help="quick (minutes on a laptop CPU) or paper (full sizes).")] = "quick",
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out"),
+    seed: Annotated[int, typer.Option(help="Seed of the world's scenes.")] = 0,
     cache: CacheOption = None,
 ) -> None:
-    """Build the catalog, render its contact sheet, tour the simulated world; results under --out."""
+    """Build the catalog, tour the simulated world, train perception, segment a world snapshot; results under --out."""
+    import math
+
+    import numpy as np
+
+    from selfpose.collect.waypoints import ring_waypoints
     from selfpose.objects.catalog import Catalog
+    from selfpose.perception.detector import ObjectDetector
+    from selfpose.perception.overlay import segmentation_overlay
     from selfpose.render.contact_sheet import catalog_sheet, save_png
+    from selfpose.train.perception import train_perception
+    from selfpose.train.profiles import get_profile
+    from selfpose.world.config import WorldConfig
+    from selfpose.world.factory import make_world
+    from selfpose.world.tour import run_tour
 
     if profile not in PROFILES:
         raise UserError(f"--profile must be one of {', '.join(PROFILES)}; got {profile!r}")
+    prof = get_profile(profile)
     out.mkdir(parents=True, exist_ok=True)
     catalog = Catalog(cache)
+
+    typer.echo("1/4 object catalog")
     models = catalog.build_all(progress=True)
-    sheet = out / "catalog.png"
-    save_png(catalog_sheet(models, progress=True), sheet)
-    typer.echo(f"wrote {sheet}")
-    physical = out / "catalog_physical.png"
-    save_png(catalog_sheet(models, material="physical", progress=True), physical)
-    typer.echo(f"wrote {physical} (what the simulated world shows)")
+    save_png(catalog_sheet(models, progress=True), out / "catalog.png")
+    save_png(catalog_sheet(models, material="physical", progress=True), out / "catalog_physical.png")
+    typer.echo(f"    wrote {out / 'catalog.png'} and {out / 'catalog_physical.png'} (what the simulated world shows)")
+
+    typer.echo("2/4 a tour of the simulated world")
+    tour = run_tour(out / "world_tour", objects=5, seed=seed, catalog=catalog, cache_dir=cache)
+    typer.echo(f"    wrote {len(tour.frames)} frames to {tour.out}" + (f" (skipped unreachable azimuths {tour.skipped})" if tour.skipped else ""))
+
+    typer.echo(f"3/4 perception networks of the {prof.name} profile (trained on synthetic images, or reused from the cache)")
+    perception = train_perception(prof, catalog, cache_dir=cache, progress=True)
+
+    typer.echo("4/4 segmentation of a world snapshot")
+    detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
+    with make_world(WorldConfig(seed=seed), catalog, cache) as world:
+        world.workspace.present(names=list(prof.objects), seed=seed)
+        target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
+        wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(math.pi, math.pi))[0]
+        world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
+        frame = world.camera.capture()
+    seg = detector(frame.rgb)
+    save_png_array(segmentation_overlay(frame.rgb, seg, perception.classes), out / "segmentation.png")
+    found = ", ".join(f"{perception.classes[d.label - 1]} ({d.score:.2f})" for d in seg.detections) or "nothing"
+    typer.echo(f"    detected: {found}\n    wrote {out / 'segmentation.png'}")
+
+
+def save_png_array(image, path: Path) -> None:
+    from PIL import Image
+
+    from selfpose.render.contact_sheet import save_png
+
+    save_png(Image.fromarray(image), path)
