@@ -70,14 +70,21 @@ def add(
     symmetry: Annotated[Optional[str], typer.Option("--symmetry", help="none, axial or discrete.")] = None,
     mass: Annotated[Optional[float], typer.Option("--mass", help="Mass in kg (default: estimated from volume).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an object of the same name.")] = False,
+    train: Annotated[bool, typer.Option("--train/--no-train", help="Also train its auto-encoder and build its codebook.")] = True,
+    profile: Annotated[str, typer.Option("--profile", help="Training profile for --train: quick or paper.")] = "quick",
     cache: CacheOption = None,
 ) -> None:
-    """Import a real object model into the catalog."""
+    """Import a real object model into the catalog, and train what the new object needs.
+
+    Per object, the system needs an auto-encoder and a codebook (trained and built
+    here unless --no-train). The segmentation network is shared by a set of objects:
+    include the new one with `selfpose train segmentation --object NAME ...`.
+    """
     from selfpose.objects.catalog import Catalog
     from selfpose.objects.importer import import_model
     from selfpose.objects.model import Symmetry
 
-    if symmetry is not None and symmetry not in {s.value for s in Symmetry}:
+    if symmetry is not None and symmetry not in {v.value for v in Symmetry}:
         raise UserError(f"--symmetry must be one of none, axial, discrete; got {symmetry!r}")
     result = import_model(path, name, obj_id=obj_id, scale=scale, symmetry=symmetry, mass=mass)
     for warning in result.warnings:
@@ -86,6 +93,21 @@ def add(
     m = result.model
     size = " × ".join(f"{s * 1000:.0f}" for s in m.extents)
     typer.echo(f"added {m.name}: {len(m.faces)} triangles, {size} mm, {m.mass:.3f} kg, symmetry {m.symmetry.value} → {entry}")
+    if train:
+        from selfpose.perception.codebook import cached_codebook
+        from selfpose.perception.rotation_grid import RotationGrid
+        from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
+        from selfpose.train.profiles import get_profile
+
+        try:
+            prof = get_profile(profile)
+        except ValueError as e:
+            raise UserError(str(e)) from e
+        ckpt = train_autoencoder(m, prof.autoencoder, seed=prof.seed, cache_dir=cache)
+        net, _ = load_autoencoder(ckpt)
+        book = cached_codebook(m, net, RotationGrid(prof.codebook.step_deg), prof.autoencoder.render_depth, cache_dir=cache, progress=True)
+        typer.echo(f"trained its auto-encoder ({ckpt}) and built its codebook ({book.codes.shape[0]} rotations)")
+        typer.echo(f"to segment it, train a segmentation network that includes it: selfpose train segmentation --object {m.name} --object ...")
 
 
 @app.command("remove")
