@@ -54,9 +54,9 @@ class Scores:
         }
 
 
-def score_frame(scores: Scores, perception: PerceptionModels, detector: ObjectDetector, rgb, K, truth_labels, truth_objects):
+def score_frame(scores: Scores, perception: PerceptionModels, detector: ObjectDetector, rgb, depth, K, truth_labels, truth_objects):
     """truth_objects: list of (name, T_cam_obj, center (u, v), visible_fraction)."""
-    seg = detector(rgb)
+    seg = detector(rgb, depth)
     scores.seg.add(seg.labels, truth_labels)
     gts = [GroundTruthObject(perception.classes.index(n) + 1, c, vis) for n, _, c, vis in truth_objects]
     scores.det.add(seg.detections, gts)
@@ -84,7 +84,7 @@ def synthetic_scores(perception: PerceptionModels, profile, n_scenes: int, rende
     for i in range(n_scenes):
         s = scenes.sample(i)
         objs = [(o.name, o.T_cam_obj, o.center, o.visible_fraction) for o in s.objects]
-        score_frame(scores, perception, detector, s.rgb, s.K, s.labels, objs)
+        score_frame(scores, perception, detector, s.rgb, s.depth, s.K, s.labels, objs)
     return scores.summary()
 
 
@@ -124,7 +124,7 @@ def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalo
                 T = truth.T_cam_obj[inst]
                 centre = tuple(project(truth.K, T[:3, 3][None])[0])
                 objs.append((name, T, centre, visible.sum() / full if full else 0.0))
-            score_frame(scores, perception, detector, frame.rgb, frame.K, labels, objs)
+            score_frame(scores, perception, detector, frame.rgb, frame.depth, frame.K, labels, objs)
     return scores.summary()
 
 

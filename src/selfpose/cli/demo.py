@@ -61,7 +61,7 @@ def demo(
         wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(math.pi, math.pi))[0]
         world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
         frame = world.camera.capture()
-    seg = detector(frame.rgb)
+    seg = detector(frame.rgb, frame.depth)
     save_png_array(segmentation_overlay(frame.rgb, seg, perception.classes), out / "segmentation.png")
     found = ", ".join(f"{perception.classes[d.label - 1]} ({d.score:.2f})" for d in seg.detections) or "nothing"
     typer.echo(f"    detected: {found}\n    wrote {out / 'segmentation.png'}")

@@ -25,11 +25,11 @@ def list_objects(cache: CacheOption = None) -> None:
     catalog.build_all(progress=True)
     table = Table(title=f"selfpose catalog ({catalog.root})")
     for col in ("name", "source", "size (mm)", "mass (kg)", "symmetry", "world differs by", "hash"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=True)
     builtin = set(catalog.builtin_names())
     for name in catalog.names():
         model = catalog.get(name)
-        size = " × ".join(f"{s * 1000:.0f}" for s in model.extents)
+        size = "×".join(f"{s * 1000:.0f}" for s in model.extents)
         differs = ycb_spec(name).world_difference if name in builtin else "—"
         table.add_row(
             name,
@@ -37,10 +37,13 @@ def list_objects(cache: CacheOption = None) -> None:
             size,
             f"{model.mass:.3f}",
             model.symmetry.value,
-            differs or "—",
-            model.short_hash,
+            (differs or "—").replace("_", " "),
+            model.short_hash[:8],
         )
-    Console().print(table)
+    console = Console()
+    if not console.is_terminal:
+        console.width = 120  # a pipe or file: do not squeeze the table into 80 columns
+    console.print(table)
 
 
 @app.command("show")

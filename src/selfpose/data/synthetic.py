@@ -41,7 +41,7 @@ class SyntheticConfig:
     distractors_per_scene: tuple[int, int] = (0, 3)
     free_object_prob: float = 0.15  # share of objects floating in a random orientation
     natural_rest_prob: float = 0.6  # share of resting objects standing on their natural base
-    camera_distance: tuple[float, float] = (0.4, 0.85)  # metres from the look-at point
+    camera_distance: tuple[float, float] = (0.35, 0.75)  # metres from the look-at point (the robot looks from about 0.5 m)
     camera_elevation_deg: tuple[float, float] = (30.0, 88.0)
     camera_roll_deg: float = 10.0  # std of the roll about the optical axis
     scatter_radius: float = 0.2  # metres: objects within this disk on the table

@@ -37,12 +37,16 @@ class ObjectDetector:
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.voting = {"min_votes": 10, **voting}
 
-    def __call__(self, rgb: np.ndarray) -> FrameSegmentation:
-        """Segment and detect in ``rgb`` (H, W, 3) uint8."""
+    def __call__(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> FrameSegmentation:
+        """Segment and detect in ``rgb`` (H, W, 3) uint8 (and ``depth`` (H, W) metres for RGB-D networks)."""
         h, w = rgb.shape[:2]
         iw, ih = self.input_size
-        small = rgb if (w, h) == (iw, ih) else cv2.resize(rgb, (iw, ih), interpolation=cv2.INTER_AREA)
-        pred = predict(self.net, small)
+        same = (w, h) == (iw, ih)
+        small = rgb if same else cv2.resize(rgb, (iw, ih), interpolation=cv2.INTER_AREA)
+        small_depth = None
+        if depth is not None and self.net.cfg.use_depth:
+            small_depth = depth if same else cv2.resize(depth.astype(np.float32), (iw, ih), interpolation=cv2.INTER_NEAREST)
+        pred = predict(self.net, small, small_depth)
         dets = detect(pred, num_classes=len(self.classes), **self.voting)
         sx, sy = w / iw, h / ih
         labels = pred["labels"] if (w, h) == (iw, ih) else cv2.resize(pred["labels"].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.int64)

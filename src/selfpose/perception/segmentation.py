@@ -120,6 +120,18 @@ def segmentation_loss(
     return {"total": total, "class": ce, "direction": l_dir, "depth": l_depth}
 
 
+def network_input(rgb: np.ndarray, depth: np.ndarray | None = None) -> torch.Tensor:
+    """(B, 3 or 4, H, W) float input from rgb (B, H, W, 3) uint8 and optional depth (B, H, W) metres.
+
+    Depth enters as metres / 2 (about [0, 1] on a table top); invalid pixels stay 0.
+    """
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().div(255.0)
+    if depth is not None:
+        d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).unsqueeze(1) / 2.0
+        x = torch.cat([x, d.clamp(0.0, 2.0)], dim=1)
+    return x
+
+
 @torch.no_grad()
 def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Run the network on one image.
@@ -132,11 +144,9 @@ def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = No
     ``depth`` (H, W) centre depth in metres.
     """
     net.eval()
-    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div(255.0)[None]
-    if net.cfg.use_depth:
-        if depth is None:
-            raise ValueError("this segmentation network takes depth as input; pass the depth image")
-        x = torch.cat([x, torch.from_numpy(depth.astype(np.float32))[None, None] / 2.0], dim=1)
+    if net.cfg.use_depth and depth is None:
+        raise ValueError("this segmentation network takes depth as input; pass the depth image")
+    x = network_input(rgb[None], depth[None] if net.cfg.use_depth else None)
     h, w = rgb.shape[:2]
     m = 2 ** (net.cfg.stages + 1)
     ph, pw = (-h) % m, (-w) % m

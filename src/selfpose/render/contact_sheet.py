@@ -75,7 +75,7 @@ def object_sheet(model: ObjectModel, view_size: int = 256, azimuths_deg: Sequenc
     title_h, label_w = 56, 90
     sheet = Image.new("RGB", (label_w + n * view_size, title_h + 2 * view_size), "white")
     draw = ImageDraw.Draw(sheet)
-    ext = " × ".join(f"{e * 1000:.0f}" for e in model.extents)
+    ext = " x ".join(f"{e * 1000:.0f}" for e in model.extents)  # the bitmap font has no ×
     draw.text((8, 6), model.name, fill="black", font=_font(22))
     facts = f"{ext} mm   {model.mass:.3f} kg   symmetry {model.symmetry.value}   {len(model.faces)} triangles   hash {model.short_hash}"
     draw.text((8, 34), facts, fill=(60, 60, 60), font=_font(13))

@@ -17,6 +17,7 @@ class SegmentationTraining:
     lr: float = 2e-3
     width: int = 16
     stages: int = 3
+    use_depth: bool = True  # RGB-D input: depth separates objects from the table where colour cannot
     checkpoint_every: int = 250
     synthetic: SyntheticConfig = SyntheticConfig()
 

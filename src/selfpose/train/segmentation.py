@@ -12,7 +12,7 @@ import torch
 from selfpose.data.synthetic import SceneSample, SyntheticScenes
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
-from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, network_input, segmentation_loss
 from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
 from selfpose.train.log import TrainingLog
 from selfpose.train.profiles import SegmentationTraining
@@ -34,12 +34,13 @@ def segmentation_meta(models: list[ObjectModel], cfg: SegmentationTraining, seed
 
 
 def net_config(models: list[ObjectModel], cfg: SegmentationTraining) -> SegmentationNetConfig:
-    return SegmentationNetConfig(num_classes=len(models), width=cfg.width, stages=cfg.stages)
+    return SegmentationNetConfig(num_classes=len(models), width=cfg.width, stages=cfg.stages, use_depth=cfg.use_depth)
 
 
-def batch_tensors(samples: list[SceneSample]) -> dict[str, torch.Tensor]:
-    """Stack scene samples into training tensors (images in [0, 1], targets per pixel)."""
-    rgb = torch.from_numpy(np.stack([s.rgb for s in samples])).permute(0, 3, 1, 2).float().div(255.0)
+def batch_tensors(samples: list[SceneSample], use_depth: bool = False) -> dict[str, torch.Tensor]:
+    """Stack scene samples into training tensors (network input, targets per pixel)."""
+    depth = np.stack([s.depth for s in samples]) if use_depth else None
+    rgb = network_input(np.stack([s.rgb for s in samples]), depth)
     labels = torch.from_numpy(np.stack([s.labels for s in samples]).astype(np.int64))
     dirs, zs = [], []
     for s in samples:
@@ -104,7 +105,7 @@ def train_segmentation(
             lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
             for group in opt.param_groups:
                 group["lr"] = lr
-            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)])
+            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)], cfg.use_depth)
             out = net(batch["rgb"])
             losses = segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
             opt.zero_grad(set_to_none=True)
