@@ -178,3 +178,14 @@ def test_cli_add_bad_input_is_one_line_and_writes_nothing(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and "--scale 0.001" in lines[0]
     assert not (cache / "objects" / "huge").exists()
+
+
+def test_glb_with_a_base_colour_texture_imports(tmp_path):
+    v, f, uv = textured_box()
+    mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(checker_texture()))
+    path = tmp_path / "box.glb"
+    mesh.export(path)
+    m = import_model(path).model
+    assert m.catalog.texture is not None and m.catalog.texture.shape[:2] == (64, 64)
+    np.testing.assert_allclose(np.sort(m.extents), np.sort([0.1, 0.06, 0.04]), atol=1e-6)
