@@ -24,7 +24,7 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 1000
+    steps: int = 2000
     batch_size: int = 32
     lr: float = 1e-3
     net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=16)
