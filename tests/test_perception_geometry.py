@@ -94,3 +94,17 @@ def test_hough_voting_separates_two_instances_of_one_class_and_ignores_noise():
     assert len(dets) == 2
     found = sorted(d.center for d in dets)
     np.testing.assert_allclose(found, sorted(centres.values()), atol=0.5)
+
+
+def test_stray_pixels_do_not_stretch_a_detection():
+    labels, inst, centres = _synthetic_scene()
+    field = centre_direction_field(inst, centres)
+    # A few far-away pixels of class 3 that happen to point at its centre.
+    for v, u in ((110, 150), (111, 150), (110, 151)):
+        labels[v, u] = 3
+        d = np.array([centres[1][0] - u, centres[1][1] - v])
+        field[v, u] = d / np.linalg.norm(d)
+    det = {d.label: d for d in hough_voting(labels, field)}[3]
+    np.testing.assert_allclose(det.center, centres[1], atol=1e-6)
+    assert det.box[2] < 60 and det.box[3] < 75  # the box stays on the disc
+    assert not det.mask[110, 150]

@@ -141,6 +141,7 @@ def hough_voting(
                         inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
                 except np.linalg.LinAlgError:
                     pass  # parallel rays: keep the accumulator peak
+            inl = _main_components(inl)
             votes = int(inl.sum())
             score = votes / max(int(member.sum()), 1)
             if votes < min_votes or score < min_score:
@@ -161,6 +162,22 @@ def hough_voting(
             remaining &= ~inl
     detections.sort(key=lambda d: (d.label, -d.score))
     return detections
+
+
+def _main_components(mask: np.ndarray, keep_share: float = 0.2) -> np.ndarray:
+    """The largest 8-connected component of ``mask`` and any other at least ``keep_share`` of its size.
+
+    Stray pixels that happen to point at a centre (far away, on another object)
+    would otherwise stretch the box and mask of a detection.
+    """
+    import cv2
+
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return mask
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = 1 + np.flatnonzero(areas >= keep_share * areas.max())
+    return np.isin(comp, keep)
 
 
 def _inliers(member, directions, uu, vv, centre, inlier_cos) -> np.ndarray:
