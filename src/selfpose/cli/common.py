@@ -23,15 +23,9 @@ def user_error_types() -> tuple[type[BaseException], ...]:
     from selfpose.objects.importer import ImportProblem
     from selfpose.render.context import RendererUnavailable
     from selfpose.train.checkpoint import CheckpointError
+    from selfpose.world.errors import WorldError
 
-    types: list[type[BaseException]] = [UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError]
-    try:
-        from selfpose.world.errors import WorldError
-
-        types.append(WorldError)
-    except ImportError:
-        pass
-    return tuple(types)
+    return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError)
 
 
 def run_guarded(app: typer.Typer) -> None:

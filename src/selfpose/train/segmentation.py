@@ -13,7 +13,7 @@ from selfpose.data.synthetic import SceneSample, SyntheticScenes
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, network_input, segmentation_loss
-from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
+from selfpose.train.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_state, save_checkpoint
 from selfpose.train.log import TrainingLog
 from selfpose.train.profiles import SegmentationTraining
 from selfpose.train.store import network_dir
@@ -134,13 +134,8 @@ def load_segmentation(path: str | Path, expect_meta: dict | None = None) -> tupl
     try:
         net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
     except (KeyError, TypeError) as e:
-        raise_checkpoint(path, f"has no usable network settings ({e})")
+        raise CheckpointError(f"checkpoint {path} has no usable network settings ({e})") from e
     load_state(net, ckpt, path)
     net.eval()
     return net, ckpt.meta
 
-
-def raise_checkpoint(path, why: str):
-    from selfpose.train.checkpoint import CheckpointError
-
-    raise CheckpointError(f"checkpoint {path} {why}")
