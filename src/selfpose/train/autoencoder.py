@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -12,8 +11,8 @@ import torch
 from selfpose.data.roi_views import RoiViews
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder, AutoencoderConfig, bootstrapped_l2
-from selfpose.train.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_state, save_checkpoint
-from selfpose.train.log import TrainingLog
+from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
+from selfpose.train.loop import run_training
 from selfpose.train.profiles import AutoencoderTraining
 from selfpose.train.store import network_dir
 
@@ -47,57 +46,35 @@ def train_autoencoder(
     renderer=None,
 ) -> Path:
     """Train (or resume, or reuse) ``model``'s auto-encoder; returns the checkpoint path."""
-    from tqdm import tqdm
-
     meta = autoencoder_meta(model, cfg, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{KIND}-{model.name}", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / "autoencoder.pt"
     torch.manual_seed(seed)
     net = Autoencoder(cfg.net)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    step = 0
-    if resume and ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path, KIND, expect_meta=meta)
-        load_state(net, ckpt, ckpt_path)
-        if ckpt.optimizer is not None:
-            opt.load_state_dict(ckpt.optimizer)
-        step = ckpt.step
-    if step >= cfg.steps:
-        return ckpt_path
-    log = TrainingLog(out_dir / "autoencoder_log.jsonl", resume_from_step=step)
-    views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, renderer=renderer)
 
-    def save() -> None:
-        save_checkpoint(ckpt_path, Checkpoint(KIND, meta, net.state_dict(), opt.state_dict(), step))
+    def make_step():
+        views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, renderer=renderer)
 
-    net.train()
-    bar = tqdm(total=cfg.steps, initial=step, desc=f"train auto-encoder {model.name}", unit="step", disable=not progress)
-    try:
-        while step < cfg.steps:
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
-            inputs, target, _ = views.batch(step, cfg.batch_size)
+        def step(i: int) -> dict[str, torch.Tensor]:
+            inputs, target, _ = views.batch(i, cfg.batch_size)
             recon, _ = net(_tensor(inputs))
-            loss = bootstrapped_l2(recon, _tensor(target))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            if step % 10 == 0 or step == cfg.steps:
-                log.log(step, reconstruction=loss.item())
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.4f}")
-            if step % cfg.checkpoint_every == 0:
-                save()
-    except KeyboardInterrupt:
-        save()
-        raise
-    finally:
-        bar.close()
-    save()
-    log.plot(out_dir / "autoencoder_loss.png", title=f"auto-encoder {model.name}")
-    return ckpt_path
+            return {"reconstruction": bootstrapped_l2(recon, _tensor(target))}
+
+        return step
+
+    return run_training(
+        kind=KIND,
+        meta=meta,
+        ckpt_path=out_dir / "autoencoder.pt",
+        net=net,
+        lr=cfg.lr,
+        steps=cfg.steps,
+        checkpoint_every=cfg.checkpoint_every,
+        make_step=make_step,
+        title=f"auto-encoder {model.name}",
+        resume=resume,
+        progress=progress,
+    )
 
 
 def load_autoencoder(path: str | Path, expect_meta: dict | None = None) -> tuple[Autoencoder, dict]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -13,8 +12,8 @@ from selfpose.data.synthetic import SceneSample, SyntheticScenes
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, network_input, segmentation_loss
-from selfpose.train.checkpoint import Checkpoint, CheckpointError, load_checkpoint, load_state, save_checkpoint
-from selfpose.train.log import TrainingLog
+from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
+from selfpose.train.loop import run_training
 from selfpose.train.profiles import SegmentationTraining
 from selfpose.train.store import network_dir
 
@@ -72,60 +71,37 @@ def train_segmentation(
     last one stopped. Scene ``step × batch + b`` of the synthetic stream is used
     at each step, so a resumed run sees the same data as an uninterrupted one.
     """
-    from tqdm import tqdm
-
     meta = segmentation_meta(models, cfg, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, KIND, meta)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / "segmentation.pt"
     torch.manual_seed(seed)
     net = SegmentationNet(net_config(models, cfg))
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    step = 0
-    if resume and ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path, KIND, expect_meta=meta)
-        load_state(net, ckpt, ckpt_path)
-        if ckpt.optimizer is not None:
-            opt.load_state_dict(ckpt.optimizer)
-        step = ckpt.step
-    if step >= cfg.steps:
-        return ckpt_path
-    log = TrainingLog(out_dir / "segmentation_log.jsonl", resume_from_step=step)
-    scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
-    weights = torch.ones(len(models) + 1)
-    weights[0] = BACKGROUND_WEIGHT
 
-    def save() -> None:
-        save_checkpoint(ckpt_path, Checkpoint(KIND, meta, net.state_dict(), opt.state_dict(), step))
+    def make_step():
+        scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
+        weights = torch.ones(len(models) + 1)
+        weights[0] = BACKGROUND_WEIGHT
 
-    net.train()
-    bar = tqdm(total=cfg.steps, initial=step, desc="train segmentation", unit="step", disable=not progress)
-    try:
-        while step < cfg.steps:
-            lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
-            for group in opt.param_groups:
-                group["lr"] = lr
-            batch = batch_tensors([scenes.sample(step * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)], cfg.use_depth)
+        def step(i: int) -> dict[str, torch.Tensor]:
+            batch = batch_tensors([scenes.sample(i * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)], cfg.use_depth)
             out = net(batch["rgb"])
-            losses = segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
-            opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            opt.step()
-            step += 1
-            if step % 10 == 0 or step == cfg.steps:
-                log.log(step, **{k: v.item() for k, v in losses.items()})
-            bar.update(1)
-            bar.set_postfix(loss=f"{losses['total'].item():.3f}")
-            if step % cfg.checkpoint_every == 0:
-                save()
-    except KeyboardInterrupt:
-        save()
-        raise
-    finally:
-        bar.close()
-    save()
-    log.plot(out_dir / "segmentation_loss.png", title=f"segmentation ({len(models)} objects)")
-    return ckpt_path
+            return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
+
+        return step
+
+    return run_training(
+        kind=KIND,
+        meta=meta,
+        ckpt_path=out_dir / "segmentation.pt",
+        net=net,
+        lr=cfg.lr,
+        steps=cfg.steps,
+        checkpoint_every=cfg.checkpoint_every,
+        make_step=make_step,
+        title=f"segmentation ({len(models)} objects)",
+        resume=resume,
+        progress=progress,
+    )
 
 
 def load_segmentation(path: str | Path, expect_meta: dict | None = None) -> tuple[SegmentationNet, dict]:

@@ -1,0 +1,87 @@
+"""The training loop shared by every network: resume, cosine learning rate, logs, checkpoints.
+
+A run is identified by its checkpoint file and metadata. ``run_training``
+loads a matching checkpoint (refusing one with other settings), continues from
+its step, writes the checkpoint every ``checkpoint_every`` steps and when
+interrupted, and draws the loss curves at the end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
+from selfpose.train.log import TrainingLog
+
+StepFunction = Callable[[int], dict[str, torch.Tensor]]
+"""Given the step index, compute one batch's losses; the first entry is the one minimised."""
+
+
+def run_training(
+    *,
+    kind: str,
+    meta: dict,
+    ckpt_path: Path,
+    net: torch.nn.Module,
+    lr: float,
+    steps: int,
+    checkpoint_every: int,
+    make_step: Callable[[], StepFunction],
+    title: str,
+    resume: bool = True,
+    progress: bool = True,
+) -> Path:
+    """Train ``net`` to ``steps`` steps with Adam; returns ``ckpt_path``.
+
+    ``make_step`` is called only when there is training left to do (it builds the
+    data source). The loss log is ``<kind>_log.jsonl`` and the curves
+    ``<kind>_loss.png`` beside the checkpoint.
+    """
+    from tqdm import tqdm
+
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    step = 0
+    if resume and ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path, kind, expect_meta=meta)
+        load_state(net, ckpt, ckpt_path)
+        if ckpt.optimizer is not None:
+            opt.load_state_dict(ckpt.optimizer)
+        step = ckpt.step
+    if step >= steps:
+        return ckpt_path
+    log = TrainingLog(ckpt_path.parent / f"{kind}_log.jsonl", resume_from_step=step)
+    step_fn = make_step()
+
+    def save() -> None:
+        save_checkpoint(ckpt_path, Checkpoint(kind, meta, net.state_dict(), opt.state_dict(), step))
+
+    net.train()
+    bar = tqdm(total=steps, initial=step, desc=f"train {title}", unit="step", disable=not progress)
+    try:
+        while step < steps:
+            for group in opt.param_groups:
+                group["lr"] = lr * 0.5 * (1 + math.cos(math.pi * step / steps))
+            losses = step_fn(step)
+            loss = next(iter(losses.values()))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            if step % 10 == 0 or step == steps:
+                log.log(step, **{k: v.item() for k, v in losses.items()})
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+            if step % checkpoint_every == 0:
+                save()
+    except KeyboardInterrupt:
+        save()
+        raise
+    finally:
+        bar.close()
+    save()
+    log.plot(ckpt_path.parent / f"{kind}_loss.png", title=title)
+    return ckpt_path
