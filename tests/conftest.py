@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -21,3 +22,11 @@ def _session_cache(tmp_path_factory):
     if "dir" not in _CACHE:
         _CACHE["dir"] = os.environ.get("SELFPOSE_TEST_CACHE") or str(tmp_path_factory.mktemp("selfpose-cache"))
     return _CACHE["dir"]
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory):
+    """One cache folder for the world tests of a session (``SELFPOSE_TEST_CACHE`` reuses one across sessions)."""
+    path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
+    path.mkdir(parents=True, exist_ok=True)
+    return path

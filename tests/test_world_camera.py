@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,14 +17,6 @@ from selfpose.world.errors import FrameNotRecorded
 
 # convex objects (no V-HACD to wait for); the tuna can is metallic
 OBJECTS = ["cracker_box", "tuna_fish_can", "tomato_soup_can"]
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    # one cache for all world tests of the session (SELFPOSE_TEST_CACHE reuses one across sessions)
-    path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def small_config(**kw) -> WorldConfig:

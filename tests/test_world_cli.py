@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,14 +13,6 @@ from selfpose.cli.common import run_guarded
 from selfpose.cli.world import app
 
 NAMES = ["--name", "cracker_box", "--name", "tomato_soup_can"]
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    # one cache for all world tests of the session (SELFPOSE_TEST_CACHE reuses one across sessions)
-    path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def run(monkeypatch, capsys, *args) -> tuple[int, str, str]:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,14 +14,6 @@ from selfpose.world import RobotImperfections, WorldConfig, make_world, noiseles
 from selfpose.world.errors import UnreachablePose, WorldError
 from selfpose.world.robot import PandaKinematics, pose_error, rotation_angle
 from selfpose.world.scene import GRASP_LINK, HAND_LINK
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    # one cache for all world tests of the session (SELFPOSE_TEST_CACHE reuses one across sessions)
-    path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 @pytest.fixture(scope="module")

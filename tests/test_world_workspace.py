@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -16,14 +14,6 @@ from selfpose.world import WorldConfig, make_world
 from selfpose.world.errors import UnknownObject, WorkspaceFull, WorldError
 
 OBJECTS = ["sugar_box", "tomato_soup_can", "gelatin_box", "potted_meat_can"]
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    # one cache for all world tests of the session (SELFPOSE_TEST_CACHE reuses one across sessions)
-    path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 @pytest.fixture(scope="module")
