@@ -5,8 +5,10 @@ the simulated world (whose appearance differs):
 
 - mean per-pixel F1 over objects, and per object;
 - detection: share of objects at least 30% visible found with a centre error under 10 px (640×480 pixels);
-- rotation retrieval: share of RoIs (cut at the true centre and depth) whose best codebook
-  entry is within 15° of the truth, symmetry-aware.
+- rotation retrieval: share of RoIs (cut at the true centre and depth, masked by the
+  segmentation network's mask of the object when the auto-encoders take masked RoIs) whose
+  best codebook entry is within 15° of the truth, symmetry-aware; and, as a diagnostic, the
+  same with the true mask (what a perfect segmentation would give).
 
 Usage: python benchmarks/bench_perception.py [--profile quick] [--scenes 60] [--snapshots 12] [--json out/perception.json]
 """
@@ -28,7 +30,7 @@ from selfpose.evaluate.pose_error import rotation_error
 from selfpose.objects.catalog import Catalog
 from selfpose.perception.codebook import encode_images
 from selfpose.perception.detector import ObjectDetector
-from selfpose.perception.roi import crop_roi, ray_rotation, roi_side
+from selfpose.perception.roi import crop_masked_roi, crop_roi, ray_rotation, roi_side
 from selfpose.train.perception import PerceptionModels, train_perception
 from selfpose.train.profiles import get_profile
 
@@ -38,6 +40,7 @@ class Scores:
         self.seg = SegmentationScore(classes)
         self.det = DetectionScore(max_error_px=10.0, min_visible=0.3)
         self.rot = {c: RetrievalScore(15.0) for c in classes}
+        self.rot_true_mask = RetrievalScore(15.0)
 
     def summary(self) -> dict:
         per_rot = {c: s.rate for c, s in self.rot.items() if s.errors_deg}
@@ -50,6 +53,7 @@ class Scores:
             "median_centre_error_px": float(np.median(self.det.errors)) if self.det.errors else float("nan"),
             "rotation_within_15deg": float(np.mean(np.asarray(all_err) < 15.0)) if all_err else float("nan"),
             "rotation_rois": len(all_err),
+            "rotation_within_15deg_true_mask": self.rot_true_mask.rate,
             "rotation_per_object": per_rot,
         }
 
@@ -67,11 +71,16 @@ def score_frame(scores: Scores, perception: PerceptionModels, detector: ObjectDe
         net = perception.autoencoders[name]
         book = perception.codebooks[name]
         z = float(T[2, 3])
-        roi = crop_roi(rgb, K, u, v, z, roi_side(model.diameter), net.cfg.roi_size)
-        code = encode_images(net, roi[None])
-        R_virt_obj = book.grid.rotations(book.best(code)[0])
-        R_est = ray_rotation(K, u, v) @ R_virt_obj
-        scores.rot[name].add(rotation_error(R_est, T[:3, :3], model))
+        side, size = roi_side(model.diameter), net.cfg.roi_size
+        label = perception.classes.index(name) + 1
+        if perception.masked_rois:
+            rois = [crop_masked_roi(rgb, seg.labels == label, K, u, v, z, side, size), crop_masked_roi(rgb, truth_labels == label, K, u, v, z, side, size)]
+        else:
+            rois = [crop_roi(rgb, K, u, v, z, side, size)] * 2
+        best = book.best(encode_images(net, np.stack(rois)))
+        errors = [rotation_error(ray_rotation(K, u, v) @ book.grid.rotations(b), T[:3, :3], model) for b in best]
+        scores.rot[name].add(errors[0])
+        scores.rot_true_mask.add(errors[1])
 
 
 def synthetic_scores(perception: PerceptionModels, profile, n_scenes: int, renderer) -> dict:
@@ -163,7 +172,7 @@ def main() -> None:
 
 
 def _print(s: dict) -> None:
-    print(f"  mean F1 {s['mean_f1']:.3f}   detection {s['detection_rate']:.1%} of {s['detection_objects']} (median centre error {s['median_centre_error_px']:.1f} px)   rotation ≤15° {s['rotation_within_15deg']:.1%} of {s['rotation_rois']} RoIs")
+    print(f"  mean F1 {s['mean_f1']:.3f}   detection {s['detection_rate']:.1%} of {s['detection_objects']} (median centre error {s['median_centre_error_px']:.1f} px)   rotation ≤15° {s['rotation_within_15deg']:.1%} of {s['rotation_rois']} RoIs (true mask {s['rotation_within_15deg_true_mask']:.1%})")
     for name, f1 in s["f1"].items():
         rot = s["rotation_per_object"].get(name, float("nan"))
         print(f"    {name:20s} F1 {f1:.3f}   rotation ≤15° {rot:.1%}")

@@ -108,3 +108,21 @@ def test_stray_pixels_do_not_stretch_a_detection():
     np.testing.assert_allclose(det.center, centres[1], atol=1e-6)
     assert det.box[2] < 60 and det.box[3] < 75  # the box stays on the disc
     assert not det.mask[110, 150]
+
+
+def test_masked_roi_is_the_roi_with_black_outside_the_mask():
+    from selfpose.geometry import intrinsics
+    from selfpose.perception.roi import crop_masked_roi, crop_roi
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(1, 255, (120, 160, 3), dtype=np.uint8)
+    mask = np.zeros((120, 160), bool)
+    mask[40:80, 60:100] = True
+    K = intrinsics(150.0, 150.0, 79.5, 59.5)
+    roi = crop_masked_roi(image, mask, K, 80.0, 60.0, 0.5, 0.2, 32)
+    plain = crop_roi(image, K, 80.0, 60.0, 0.5, 0.2, 32)
+    kept = roi.max(-1) > 0
+    assert 0.1 < kept.mean() < 0.9
+    np.testing.assert_array_equal(roi[kept], plain[kept])
+    with pytest.raises(ValueError, match="mask shape"):
+        crop_masked_roi(image, mask[:-1], K, 80.0, 60.0, 0.5, 0.2, 32)

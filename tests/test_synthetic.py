@@ -7,9 +7,10 @@ import pytest
 import trimesh
 
 from selfpose.data.backgrounds import random_texture
-from selfpose.data.roi_views import RoiViews
+from selfpose.data.roi_views import RoiAugmentation, RoiViews
 from selfpose.data.synthetic import SyntheticConfig, SyntheticScenes, textured_model
-from selfpose.geometry import project
+from selfpose.geometry import make_transform, project
+from selfpose.render.lights import Lighting
 
 CFG = SyntheticConfig(width=96, height=72, objects_per_scene=(2, 3), pool_size=4)
 
@@ -77,3 +78,37 @@ def test_roi_views_pair_a_clean_target_with_an_augmented_input(models, renderer)
     assert np.abs(inputs.astype(int) - target.astype(int)).mean() > 10
     again, _, _ = views.batch(0, 6)
     np.testing.assert_array_equal(again, inputs)
+
+
+def test_masked_roi_inputs_are_black_outside_the_object(models, renderer):
+    exact = RoiAugmentation(shift=0.0, scale=0.0, occlusion_prob=0.0, mask_noise_px=0, truncation_prob=0.0)
+    views = RoiViews(models[0], roi_size=32, render_depth=0.5, seed=0, augmentation=exact, renderer=renderer)
+    inputs, target, _ = views.batch(1, 6)
+    silhouette = target.max(-1) > 0
+    assert (inputs[~silhouette] == 0).all()
+    assert (inputs[silhouette].max(-1) > 0).mean() > 0.9
+    # Unmasked inputs have a textured background instead.
+    unmasked = RoiViews(models[0], roi_size=32, render_depth=0.5, seed=0, augmentation=RoiAugmentation(masked=False), renderer=renderer)
+    inputs, target, _ = unmasked.batch(1, 6)
+    assert (inputs[target.max(-1) == 0].max(-1) > 0).mean() > 0.5
+
+
+def test_masked_roi_inputs_are_truncated_by_an_image_border(models, renderer):
+    always = RoiAugmentation(shift=0.0, scale=0.0, occlusion_prob=0.0, truncation_prob=1.0, max_truncation=0.5)
+    views = RoiViews(models[0], roi_size=32, render_depth=0.5, seed=0, augmentation=always, renderer=renderer)
+    inputs, _, _ = views.batch(2, 8)
+    black = inputs.max(-1) == 0
+    edges = [black[:, 0, :].all(1), black[:, -1, :].all(1), black[:, :, 0].all(1), black[:, :, -1].all(1)]
+    assert np.any(edges, axis=0).all()
+
+
+def test_visible_fraction_counts_the_part_outside_the_image(models, renderer):
+    scenes = SyntheticScenes(models, CFG, seed=0, renderer=renderer)
+    # A cube whose centre projects onto the left image border: about half of it is outside.
+    cube = models[1]
+    z = 0.4
+    x = (0.0 - scenes.K[0, 2]) * z / scenes.K[0, 0]
+    T = make_transform(np.eye(3), [x, 0.0, z])
+    inside = int((renderer.render(scenes.K, (CFG.width, CFG.height), [(cube, T)], Lighting.flat()).mask > 0).sum())
+    whole = scenes._silhouette_pixels(cube, T)
+    assert 0.4 < inside / whole < 0.6

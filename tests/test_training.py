@@ -18,6 +18,7 @@ from selfpose.perception.rotation_grid import RotationGrid, rot_z
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, predict, segmentation_loss
 from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
 from selfpose.train.checkpoint import CheckpointError
+from selfpose.train.precision import cpu_has_bf16, resolve
 from selfpose.train.profiles import AutoencoderTraining, SegmentationTraining
 from selfpose.train.segmentation import batch_tensors, load_segmentation, train_segmentation
 
@@ -45,8 +46,12 @@ def _loss_curve(path):
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
-def test_segmentation_training_lowers_the_loss_and_resumes(tmp_path, boxes, renderer):
-    cfg = SegmentationTraining(steps=40, batch_size=4, width=8, stages=2, checkpoint_every=20, synthetic=TINY_SCENES)
+PRECISIONS = ["fp32", pytest.param("bf16", marks=pytest.mark.skipif(not cpu_has_bf16(), reason="this CPU has no native bfloat16"))]
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_segmentation_training_lowers_the_loss_and_resumes(tmp_path, boxes, renderer, precision):
+    cfg = SegmentationTraining(steps=40, batch_size=4, width=8, stages=2, checkpoint_every=20, precision=precision, synthetic=TINY_SCENES)
     ckpt = train_segmentation(boxes, replace(cfg, steps=20), out_dir=tmp_path, progress=False, renderer=renderer)
     first = _loss_curve(tmp_path / "segmentation_log.jsonl")
     assert [r["step"] for r in first] == [10, 20]
@@ -81,8 +86,9 @@ def test_tiny_segmentation_network_overfits_eight_images(boxes, renderer):
     assert score.mean_f1() >= 0.9, score.f1()
 
 
-def test_autoencoder_training_lowers_the_reconstruction_loss(tmp_path, boxes, renderer):
-    cfg = AutoencoderTraining(steps=30, batch_size=8, net=AutoencoderConfig(roi_size=32, code_dim=16, width=8), checkpoint_every=30)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_autoencoder_training_lowers_the_reconstruction_loss(tmp_path, boxes, renderer, precision):
+    cfg = AutoencoderTraining(steps=30, batch_size=8, net=AutoencoderConfig(roi_size=32, code_dim=16, width=8), checkpoint_every=30, precision=precision)
     path = train_autoencoder(boxes[0], cfg, out_dir=tmp_path, progress=False, renderer=renderer)
     rows = _loss_curve(tmp_path / "autoencoder_log.jsonl")
     assert rows[-1]["reconstruction"] < rows[0]["reconstruction"]
@@ -134,3 +140,10 @@ def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_pa
     # Resuming into a run with other settings refuses instead of silently restarting.
     with pytest.raises(CheckpointError, match="segmentation.pt"):
         train_segmentation(boxes, replace(cfg, width=16), out_dir=tmp_path / "a", progress=False, renderer=renderer)
+
+
+def test_precision_settings_resolve_or_fail_clearly():
+    assert resolve("fp32") == "fp32" and resolve("bf16") == "bf16"
+    assert resolve("auto") == ("bf16" if cpu_has_bf16() else "fp32")
+    with pytest.raises(ValueError, match="precision"):
+        resolve("fp16x")

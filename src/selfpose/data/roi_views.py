@@ -3,8 +3,21 @@
 Both are rendered on the optical axis at ``render_depth`` through the RoI
 camera of :mod:`selfpose.perception.roi`, so the clean target is exactly what
 the codebook holds for that rotation. The input then gets what real RoIs have:
-random lights, a textured background, occluders, truncation, shifts and scale
-jitter (an imperfect particle), colour jitter, blur and noise.
+random lights, shifts and scale jitter (an imperfect particle), occlusion,
+truncation by the image border, colour jitter, blur and noise.
+
+Two kinds of input (``RoiAugmentation.masked``):
+
+- *masked* (the default): the RoI as the pipeline cuts it, with every pixel
+  outside the object's segmentation mask set to black
+  (:func:`selfpose.perception.roi.crop_masked_roi`). The mask is imperfect: it
+  is grown or shrunk by a few pixels (a grown mask lets some background in),
+  occluders cut black holes into it, and the image border truncates it.
+- *unmasked*: the object over a random textured background with textured occluders.
+
+Masking is what makes the codes usable in clutter on a CPU budget: measured on
+cracker_box RoIs cut from synthetic test scenes (2,000 steps), retrieval
+within 15° went from 7% (unmasked training and input) to 35% (masked).
 """
 
 from __future__ import annotations
@@ -26,10 +39,14 @@ CLEAN_LIGHTING = Lighting()  # the renderer's default: headlight plus ambient
 
 @dataclass(frozen=True)
 class RoiAugmentation:
+    masked: bool = True  # inputs cut out by an (imperfect) object mask, black elsewhere
     shift: float = 0.08  # std of the RoI centre offset, share of the RoI side
     scale: float = 0.08  # std of the log scale jitter
     occlusion_prob: float = 0.5
     max_occlusion: float = 0.4  # share of the RoI side an occluder spans at most
+    mask_noise_px: int = 2  # masked inputs: the mask grows or shrinks by up to this many pixels
+    truncation_prob: float = 0.3  # share of inputs cut by an image border (black beyond it)
+    max_truncation: float = 0.45  # share of the RoI side beyond the border, at most
     blur_prob: float = 0.3
     noise_std: float = 6.0  # grey levels, upper bound
 
@@ -88,20 +105,46 @@ class RoiViews:
         dx, dy = rng.normal(0, a.shift * s, 2)
         M = np.array([[scale, 0, c - scale * c + dx], [0, scale, c - scale * c + dy]])
         obj = cv2.warpAffine(rgb, M, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        inside = cv2.warpAffine(mask, M, (s, s), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        tex = self._textures[int(rng.integers(len(self._textures)))]
-        ox, oy = rng.integers(0, tex.shape[0] - s, 2)
-        img = np.where(inside[..., None] > 0, obj, tex[oy : oy + s, ox : ox + s]).astype(np.float32)
+        inside = cv2.warpAffine(mask, M, (s, s), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        tex = self._texture_patch(rng)
+        keep = None
+        if a.masked:
+            keep = self._noisy_mask(rng, inside)
+        img = np.where(inside[..., None], obj, tex).astype(np.float32)
         if rng.random() < a.occlusion_prob:
-            img = self._occlude(rng, img)
+            occluder = self._occluder(rng)
+            if keep is not None:
+                keep &= ~occluder
+            else:
+                img = np.where(occluder[..., None], self._texture_patch(rng), img)
         img = (img - 128) * rng.uniform(0.8, 1.2) + 128 + rng.normal(0, 10)
         img *= np.clip(1 + rng.normal(0, 0.06, 3), 0.8, 1.2)
         if rng.random() < a.blur_prob:
             img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 1.0))
         img += rng.normal(0, rng.uniform(0, a.noise_std), img.shape)
+        if keep is not None:
+            img[~keep] = 0
+        if rng.random() < a.truncation_prob:
+            self._truncate(rng, img)
         return np.clip(img, 0, 255).astype(np.uint8)
 
-    def _occlude(self, rng, img: np.ndarray) -> np.ndarray:
+    def _texture_patch(self, rng) -> np.ndarray:
+        s = self.size
+        tex = self._textures[int(rng.integers(len(self._textures)))]
+        ox, oy = rng.integers(0, tex.shape[0] - s, 2)
+        return tex[oy : oy + s, ox : ox + s]
+
+    def _noisy_mask(self, rng, inside: np.ndarray) -> np.ndarray:
+        """The object's mask grown (letting background in) or shrunk by a few pixels."""
+        k = int(rng.integers(-self.aug.mask_noise_px, self.aug.mask_noise_px + 1))
+        if k == 0:
+            return inside.copy()
+        kernel = np.ones((2 * abs(k) + 1, 2 * abs(k) + 1), np.uint8)
+        op = cv2.dilate if k > 0 else cv2.erode
+        return op(inside.astype(np.uint8), kernel) > 0
+
+    def _occluder(self, rng) -> np.ndarray:
+        """(S, S) bool: a random polygon covering part of the RoI."""
         s = self.size
         span = rng.uniform(0.15, self.aug.max_occlusion) * s
         cx, cy = rng.uniform(0, s, 2)
@@ -111,5 +154,17 @@ class RoiViews:
         poly = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], 1).astype(np.int32)
         layer = np.zeros((s, s), np.uint8)
         cv2.fillPoly(layer, [poly], 1)
-        tex = self._textures[int(rng.integers(len(self._textures)))][:s, :s].astype(np.float32)
-        return np.where(layer[..., None] > 0, tex, img)
+        return layer > 0
+
+    def _truncate(self, rng, img: np.ndarray) -> None:
+        """Black out everything beyond an image border crossing the RoI (in place)."""
+        cut = max(1, int(rng.uniform(0.05, self.aug.max_truncation) * self.size))
+        side = int(rng.integers(4))
+        if side == 0:
+            img[:cut] = 0
+        elif side == 1:
+            img[-cut:] = 0
+        elif side == 2:
+            img[:, :cut] = 0
+        else:
+            img[:, -cut:] = 0

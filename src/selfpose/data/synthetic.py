@@ -64,7 +64,7 @@ class SceneObject:
     label: int  # 1-based class index
     T_cam_obj: np.ndarray  # (4, 4) metres
     center: tuple[float, float]  # projection of the object origin, pixels
-    visible_fraction: float  # visible pixels / pixels of the unoccluded silhouette
+    visible_fraction: float  # visible pixels / pixels of the unoccluded silhouette (also outside the image)
     pixels: int  # visible pixels
 
 
@@ -244,8 +244,7 @@ class SyntheticScenes:
             labels[instances == inst] = idx + 1
             visible = int((instances == inst).sum())
             if visibility:
-                alone = int((self.renderer.render(self.K, size, [(model, T_cam_obj)], Lighting.flat()).mask > 0).sum())
-                fraction = visible / alone if alone else 0.0
+                fraction = visible / self._silhouette_pixels(model, T_cam_obj) if visible else 0.0
             else:
                 fraction = float("nan")
             t = T_cam_obj[:3, 3]
@@ -263,6 +262,15 @@ class SyntheticScenes:
         rgb = self._augment_rgb(rng, out.rgb)
         depth = self._augment_depth(rng, out.depth)
         return SceneSample(rgb=rgb, depth=depth, labels=labels, instances=instances, K=self.K.copy(), objects=objects)
+
+    def _silhouette_pixels(self, model: ObjectModel, T_cam_obj: np.ndarray) -> int:
+        """Pixels of the object's unoccluded silhouette, counting the part outside the image:
+        rendered alone on a canvas twice the image's size, centred on it."""
+        w, h = self.config.width, self.config.height
+        K = self.K.copy()
+        K[0, 2] += w / 2
+        K[1, 2] += h / 2
+        return max(1, int((self.renderer.render(K, (2 * w, 2 * h), [(model, T_cam_obj)], Lighting.flat()).mask > 0).sum()))
 
     def _place(self, rng, models, occupied=None, free_prob=None):
         """Poses T_world_obj on the table (z = 0 is its top), without overlaps between footprints."""

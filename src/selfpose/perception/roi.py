@@ -74,3 +74,26 @@ def crop_roi(
 def crop_rois(image: np.ndarray, K: np.ndarray, uvz: np.ndarray, side_m: float, size: int) -> np.ndarray:
     """RoIs (N, size, size, C) for N particles/centres ``uvz`` (N, 3) = (u px, v px, z m)."""
     return np.stack([crop_roi(image, K, u, v, z, side_m, size) for u, v, z in np.asarray(uvz, dtype=np.float64)])
+
+
+def crop_masked_roi(
+    image: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    u: float,
+    v: float,
+    depth_m: float,
+    side_m: float,
+    size: int,
+) -> np.ndarray:
+    """The RoI of :func:`crop_roi` with every pixel outside ``mask`` (H, W) bool set to 0.
+
+    This is what masked auto-encoders take (:mod:`selfpose.data.roi_views`):
+    ``mask`` is the object's segmentation (the network's, in the pipeline).
+    """
+    if mask.shape != image.shape[:2]:
+        raise ValueError(f"mask shape {mask.shape} differs from the image's {image.shape[:2]}")
+    roi = crop_roi(image, K, u, v, depth_m, side_m, size)
+    inside = crop_roi(mask.astype(np.uint8), K, u, v, depth_m, side_m, size, nearest=True) > 0
+    roi[~inside] = 0
+    return roi

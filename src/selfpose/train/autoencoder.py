@@ -13,6 +13,7 @@ from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder, AutoencoderConfig, bootstrapped_l2
 from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
 from selfpose.train.loop import run_training
+from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining
 from selfpose.train.store import network_dir
 
@@ -51,14 +52,15 @@ def train_autoencoder(
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     net = Autoencoder(cfg.net)
+    precision = resolve(cfg.precision)
 
     def make_step():
-        views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, renderer=renderer)
+        views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, augmentation=cfg.augmentation, renderer=renderer)
 
         def step(i: int) -> dict[str, torch.Tensor]:
             inputs, target, _ = views.batch(i, cfg.batch_size)
-            recon, _ = net(_tensor(inputs))
-            return {"reconstruction": bootstrapped_l2(recon, _tensor(target))}
+            recon, _ = net(channels_last(_tensor(inputs), precision))
+            return {"reconstruction": bootstrapped_l2(recon.float(), _tensor(target))}
 
         return step
 
@@ -74,6 +76,7 @@ def train_autoencoder(
         title=f"auto-encoder {model.name}",
         resume=resume,
         progress=progress,
+        precision=precision,
     )
 
 

@@ -16,6 +16,7 @@ import torch
 
 from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
 from selfpose.train.log import TrainingLog
+from selfpose.train.precision import autocast
 
 StepFunction = Callable[[int], dict[str, torch.Tensor]]
 """Given the step index, compute one batch's losses; the first entry is the one minimised."""
@@ -34,11 +35,14 @@ def run_training(
     title: str,
     resume: bool = True,
     progress: bool = True,
+    precision: str = "fp32",
 ) -> Path:
     """Train ``net`` to ``steps`` steps with Adam; returns ``ckpt_path``.
 
     ``make_step`` is called only when there is training left to do (it builds the
-    data source). The loss log is ``<kind>_log.jsonl`` and the curves
+    data source). ``precision`` is a resolved :mod:`selfpose.train.precision`
+    (``"bf16"`` runs each step under autocast with the network in channels-last
+    order; step functions return float32 losses). The loss log is ``<kind>_log.jsonl`` and the curves
     ``<kind>_loss.png`` beside the checkpoint.
     """
     from tqdm import tqdm
@@ -59,13 +63,16 @@ def run_training(
     def save() -> None:
         save_checkpoint(ckpt_path, Checkpoint(kind, meta, net.state_dict(), opt.state_dict(), step))
 
+    if precision == "bf16":
+        net.to(memory_format=torch.channels_last)
     net.train()
     bar = tqdm(total=steps, initial=step, desc=f"train {title}", unit="step", disable=not progress)
     try:
         while step < steps:
             for group in opt.param_groups:
                 group["lr"] = lr * 0.5 * (1 + math.cos(math.pi * step / steps))
-            losses = step_fn(step)
+            with autocast(precision):
+                losses = step_fn(step)
             loss = next(iter(losses.values()))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -83,5 +90,6 @@ def run_training(
     finally:
         bar.close()
     save()
+    net.to(memory_format=torch.contiguous_format)
     log.plot(ckpt_path.parent / f"{kind}_loss.png", title=title)
     return ckpt_path

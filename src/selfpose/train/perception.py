@@ -34,6 +34,7 @@ class PerceptionModels:
     codebooks: dict[str, Codebook]
     image_size: tuple[int, int]  # (W, H) the segmentation network was trained at
     render_depth: float
+    masked_rois: bool = True  # the auto-encoders take RoIs masked by the object's segmentation
 
 
 def profile_models(profile: Profile, catalog: Catalog, objects: list[str] | None = None) -> list[ObjectModel]:
@@ -88,6 +89,7 @@ def load_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progr
         codebooks=books,
         image_size=(syn.width, syn.height),
         render_depth=profile.autoencoder.render_depth,
+        masked_rois=profile.autoencoder.augmentation.masked,
     )
 
 

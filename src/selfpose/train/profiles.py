@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from selfpose.data.roi_views import RoiAugmentation
 from selfpose.data.synthetic import SyntheticConfig
 from selfpose.perception.autoencoder import AutoencoderConfig
 
@@ -19,6 +20,7 @@ class SegmentationTraining:
     stages: int = 3
     use_depth: bool = True  # RGB-D input: depth separates objects from the table where colour cannot
     checkpoint_every: int = 250
+    precision: str = "auto"  # selfpose.train.precision: bfloat16 autocast where the hardware has it
     synthetic: SyntheticConfig = SyntheticConfig()
 
 
@@ -30,6 +32,8 @@ class AutoencoderTraining:
     net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=16)
     render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
     checkpoint_every: int = 250
+    precision: str = "auto"
+    augmentation: RoiAugmentation = RoiAugmentation()  # masked inputs by default (see selfpose.data.roi_views)
 
 
 @dataclass(frozen=True)

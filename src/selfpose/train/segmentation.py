@@ -14,6 +14,7 @@ from selfpose.perception.hough import centre_direction_field
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, network_input, segmentation_loss
 from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
 from selfpose.train.loop import run_training
+from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import SegmentationTraining
 from selfpose.train.store import network_dir
 
@@ -76,6 +77,7 @@ def train_segmentation(
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     net = SegmentationNet(net_config(models, cfg))
+    precision = resolve(cfg.precision)
 
     def make_step():
         scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
@@ -84,7 +86,7 @@ def train_segmentation(
 
         def step(i: int) -> dict[str, torch.Tensor]:
             batch = batch_tensors([scenes.sample(i * cfg.batch_size + b, visibility=False) for b in range(cfg.batch_size)], cfg.use_depth)
-            out = net(batch["rgb"])
+            out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
             return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
 
         return step
@@ -101,6 +103,7 @@ def train_segmentation(
         title=f"segmentation ({len(models)} objects)",
         resume=resume,
         progress=progress,
+        precision=precision,
     )
 
 
