@@ -37,6 +37,12 @@ def test_train_and_build_codebook_from_the_command_line(tmp_path):
 
     bad = run("train", "segmentation", "--profile", "huge", cache=cache)
     assert bad.returncode == 1 and "unknown profile" in bad.stderr
+    bad = run("train", "autoencoder", "mug", "--precision", "fp8", cache=cache)
+    assert bad.returncode == 1 and "precision must be" in bad.stderr
+    # float32 is another setting, so another network in the cache
+    fp32 = run("train", "autoencoder", "mug", "--steps", "2", "--precision", "fp32", cache=cache)
+    assert fp32.returncode == 0, fp32.stderr
+    assert len(list((cache / "networks").glob("autoencoder-mug-*/autoencoder.pt"))) == 2
 
 
 def test_objects_add_without_training_lists_the_new_object(tmp_path):

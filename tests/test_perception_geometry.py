@@ -126,3 +126,32 @@ def test_masked_roi_is_the_roi_with_black_outside_the_mask():
     np.testing.assert_array_equal(roi[kept], plain[kept])
     with pytest.raises(ValueError, match="mask shape"):
         crop_masked_roi(image, mask[:-1], K, 80.0, 60.0, 0.5, 0.2, 32)
+
+
+def test_ray_intersection_is_exact_and_weights_silence_a_bad_ray():
+    from selfpose.perception.hough import intersect_rays
+
+    centre = np.array([30.0, 20.0])
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0, 60, (12, 2))
+    dirs = (centre - pts) / np.linalg.norm(centre - pts, axis=1, keepdims=True)
+    np.testing.assert_allclose(intersect_rays(pts, dirs), centre, atol=1e-9)
+    bad = np.vstack([dirs[:-1], [[1.0, 0.0]]])  # the last ray points elsewhere
+    assert np.linalg.norm(intersect_rays(pts, bad) - centre) > 0.1
+    weights = np.r_[np.ones(11), 0.0]
+    np.testing.assert_allclose(intersect_rays(pts, bad, weights), centre, atol=1e-9)
+
+
+def test_hough_voting_finds_a_centre_outside_the_image():
+    # An object cut by the bottom border: its centre lies 10 px below the image.
+    h, w = 60, 80
+    vv, uu = np.mgrid[0:h, 0:w]
+    centre = (40.3, 69.6)
+    inst = ((uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 < 22**2).astype(np.int64)
+    labels = inst * 2
+    dets = hough_voting(labels, centre_direction_field(inst, {1: centre}))
+    assert len(dets) == 1
+    np.testing.assert_allclose(dets[0].center, centre, atol=1e-6)
+    # Without the margin the accumulator ends at the border, and so does the centre.
+    inside = hough_voting(labels, centre_direction_field(inst, {1: centre}), margin=0.0)
+    assert all(abs(d.center[1] - centre[1]) > 5 for d in inside)

@@ -14,6 +14,7 @@ codebook_app = typer.Typer(help="Codebooks of auto-encoder codes over the rotati
 ProfileOption = Annotated[str, typer.Option("--profile", help="quick (minutes on a laptop CPU) or paper (full sizes).")]
 StepsOption = Annotated[Optional[int], typer.Option("--steps", help="Override the profile's number of training steps.")]
 FreshOption = Annotated[bool, typer.Option("--fresh", help="Start from scratch instead of resuming a checkpoint.")]
+PrecisionOption = Annotated[Optional[str], typer.Option("--precision", help="auto (bfloat16 where the hardware has it), fp32 or bf16; default: the profile's.")]
 
 
 def _profile(name: str, objects: list[str] | None):
@@ -26,23 +27,37 @@ def _profile(name: str, objects: list[str] | None):
         raise UserError(str(e)) from e
 
 
+def _overridden(cfg, steps: int | None, precision: str | None):
+    """A training config with the command line's overrides."""
+    from dataclasses import replace
+
+    from selfpose.train.precision import resolve
+
+    if precision is not None:
+        try:
+            resolve(precision)
+        except ValueError as e:
+            raise UserError(str(e)) from e
+        cfg = replace(cfg, precision=precision)
+    return cfg if steps is None else replace(cfg, steps=steps)
+
+
 @app.command("segmentation")
 def segmentation(
     profile: ProfileOption = "quick",
     objects: Annotated[Optional[list[str]], typer.Option("--object", help="Objects to learn (repeatable; default: the profile's).")] = None,
     steps: StepsOption = None,
+    precision: PrecisionOption = None,
     fresh: FreshOption = False,
     cache: CacheOption = None,
 ) -> None:
     """Train the segmentation and centre-voting network on synthetic scenes (resumes by default)."""
-    from dataclasses import replace
-
     from selfpose.objects.catalog import Catalog
     from selfpose.train.perception import profile_models
     from selfpose.train.segmentation import train_segmentation
 
     prof = _profile(profile, objects)
-    cfg = prof.segmentation if steps is None else replace(prof.segmentation, steps=steps)
+    cfg = _overridden(prof.segmentation, steps, precision)
     models = profile_models(prof, Catalog(cache))
     path = train_segmentation(models, cfg, seed=prof.seed, cache_dir=cache, resume=not fresh)
     typer.echo(f"segmentation network: {path}\nloss curves: {path.parent / 'segmentation_loss.png'}")
@@ -53,18 +68,17 @@ def autoencoder(
     objects: Annotated[Optional[list[str]], typer.Argument(help="Objects (default: the profile's).")] = None,
     profile: ProfileOption = "quick",
     steps: StepsOption = None,
+    precision: PrecisionOption = None,
     fresh: FreshOption = False,
     cache: CacheOption = None,
 ) -> None:
     """Train one augmented auto-encoder per object (resumes by default)."""
-    from dataclasses import replace
-
     from selfpose.objects.catalog import Catalog
     from selfpose.train.autoencoder import train_autoencoder
     from selfpose.train.perception import profile_models
 
     prof = _profile(profile, objects)
-    cfg = prof.autoencoder if steps is None else replace(prof.autoencoder, steps=steps)
+    cfg = _overridden(prof.autoencoder, steps, precision)
     for model in profile_models(prof, Catalog(cache)):
         path = train_autoencoder(model, cfg, seed=prof.seed, cache_dir=cache, resume=not fresh)
         typer.echo(f"{model.name}: {path}")

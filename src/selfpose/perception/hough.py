@@ -5,7 +5,9 @@ pointing towards that object's centre in the image. Each pixel casts a ray
 along its vector; rays of one object meet at its centre, so peaks of the ray
 accumulator are centre candidates. A candidate's inliers (pixels whose vector
 points at it within an angle) give the instance mask and box; a least-squares
-intersection of the inlier rays refines the centre below a pixel.
+intersection of the inlier rays, each weighted by 1/d² (d: its distance from
+the peak, so that a ray counts by its angle error, not by how far it travels),
+refines the centre below a pixel.
 """
 
 from __future__ import annotations
@@ -60,10 +62,12 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     return acc.reshape(h, w)
 
 
-def intersect_rays(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Least-squares point (2,) closest to the lines through points (N, 2) along unit dirs (N, 2)."""
-    # Minimise Σ |(I − n nᵀ)(c − p)|²  →  (Σ (I − n nᵀ)) c = Σ (I − n nᵀ) p
+def intersect_rays(points: np.ndarray, dirs: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Weighted least-squares point (2,) closest to the lines through points (N, 2) along unit dirs (N, 2)."""
+    # Minimise Σ w |(I − n nᵀ)(c − p)|²  →  (Σ w (I − n nᵀ)) c = Σ w (I − n nᵀ) p
     P = np.eye(2)[None] - dirs[:, :, None] * dirs[:, None, :]
+    if weights is not None:
+        P = P * np.asarray(weights, dtype=np.float64)[:, None, None]
     A = P.sum(0)
     b = np.einsum("nij,nj->i", P, points)
     return np.linalg.solve(A, b)
@@ -81,6 +85,7 @@ def hough_voting(
     max_instances: int = 1,
     stride: int = 1,
     step: float = 1.0,
+    margin: float = 0.25,
 ) -> list[Detection]:
     """Detect object instances from a label map and a centre-direction field.
 
@@ -96,6 +101,8 @@ def hough_voting(
             found instance stop voting for the next).
         stride: vote with every ``stride``-th pixel in each direction (speed).
         step: sampling step along each ray, pixels.
+        margin: the accumulator extends this share of the image's width and height beyond
+            each border, so that objects cut by the border keep centres outside the image.
 
     Returns:
         Detections sorted by class, then score (highest first).
@@ -103,7 +110,8 @@ def hough_voting(
     labels = np.asarray(labels)
     directions = np.asarray(directions, dtype=np.float64)
     h, w = labels.shape
-    max_len = float(np.hypot(h, w))
+    mu, mv = int(round(margin * w)), int(round(margin * h))
+    max_len = float(np.hypot(h + 2 * mv, w + 2 * mu))
     classes = range(1, num_classes + 1) if num_classes is not None else [int(c) for c in np.unique(labels) if c > 0]
     vv, uu = np.mgrid[0:h, 0:w]
     detections: list[Detection] = []
@@ -125,17 +133,20 @@ def hough_voting(
             pts, dirs = pts[good], dirs[good] / norm[good]
             if len(pts) < max(min_votes // max(stride * stride, 1), 3):
                 break
-            acc = _accumulate(pts, dirs, (h, w), max_len, step)
+            acc = _accumulate(pts + [mu, mv], dirs, (h + 2 * mv, w + 2 * mu), max_len, step)
             peak = np.unravel_index(int(np.argmax(acc)), acc.shape)
-            centre = np.array([peak[1], peak[0]], dtype=np.float64)
+            centre = np.array([peak[1] - mu, peak[0] - mv], dtype=np.float64)
             # Inliers over all remaining class pixels (not just the voting subset).
             inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
             if inl.sum() >= 3:
                 ip = np.stack([uu[inl], vv[inl]], axis=1).astype(np.float64)
                 idirs = directions[inl]
                 idirs = idirs / np.maximum(np.linalg.norm(idirs, axis=1, keepdims=True), 1e-12)
+                # A direction error ε moves a ray by d·ε at distance d from the centre:
+                # weigh rays by 1/d² so that each counts by its angle, not its distance.
+                d2 = np.maximum(((ip - centre) ** 2).sum(1), 4.0)
                 try:
-                    refined = intersect_rays(ip, idirs)
+                    refined = intersect_rays(ip, idirs, 1.0 / d2)
                     if np.all(np.isfinite(refined)) and np.linalg.norm(refined - centre) < 3.0:
                         centre = refined
                         inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)

@@ -13,11 +13,11 @@ QUICK_OBJECTS = ("tomato_soup_can", "cracker_box", "mustard_bottle", "mug", "foa
 
 @dataclass(frozen=True)
 class SegmentationTraining:
-    steps: int = 1500
+    steps: int = 4000
     batch_size: int = 8
     lr: float = 2e-3
     width: int = 16
-    stages: int = 3
+    stages: int = 4
     use_depth: bool = True  # RGB-D input: depth separates objects from the table where colour cannot
     checkpoint_every: int = 250
     precision: str = "auto"  # selfpose.train.precision: bfloat16 autocast where the hardware has it
@@ -26,7 +26,7 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 2000
+    steps: int = 2500
     batch_size: int = 32
     lr: float = 1e-3
     net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=16)
