@@ -13,7 +13,7 @@ QUICK_OBJECTS = ("tomato_soup_can", "cracker_box", "mustard_bottle", "mug", "foa
 
 @dataclass(frozen=True)
 class SegmentationTraining:
-    steps: int = 4000
+    steps: int = 3800
     batch_size: int = 8
     lr: float = 2e-3
     width: int = 16
@@ -26,10 +26,10 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 2500
+    steps: int = 1900
     batch_size: int = 32
     lr: float = 1e-3
-    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=16)
+    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32)
     render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
     checkpoint_every: int = 250
     precision: str = "auto"
