@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +27,19 @@ def autoencoder_meta(model: ObjectModel, cfg: AutoencoderTraining, seed: int) ->
         "model_hash": model.content_hash,
         "net": cfg.net.to_meta(),
         "render_depth": cfg.render_depth,
-        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "net", "steps")},
+        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "net", "steps", "prefetch")},
         "seed": seed,
     }
 
 
 def _tensor(images: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(images).permute(0, 3, 1, 2).float().div(255.0)
+
+
+def roi_batches(model: ObjectModel, cfg: AutoencoderTraining, seed: int, renderer=None):
+    """``step -> (inputs, targets, rotations)`` of ``cfg`` (a picklable factory for :mod:`selfpose.train.prefetch`)."""
+    views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=cfg.reuse_renders)
+    return partial(views.batch, n=cfg.batch_size)
 
 
 def train_autoencoder(
@@ -54,15 +61,10 @@ def train_autoencoder(
     net = Autoencoder(cfg.net)
     precision = resolve(cfg.precision)
 
-    def make_step():
-        views = RoiViews(model, cfg.net.roi_size, cfg.render_depth, seed=seed, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=cfg.reuse_renders)
-
-        def step(i: int) -> dict[str, torch.Tensor]:
-            inputs, target, _ = views.batch(i, cfg.batch_size)
-            recon, _ = net(channels_last(_tensor(inputs), precision))
-            return {"reconstruction": bootstrapped_l2(recon.float(), _tensor(target))}
-
-        return step
+    def loss(batch: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, torch.Tensor]:
+        inputs, target, _ = batch
+        recon, _ = net(channels_last(_tensor(inputs), precision))
+        return {"reconstruction": bootstrapped_l2(recon.float(), _tensor(target))}
 
     return run_training(
         kind=KIND,
@@ -72,11 +74,14 @@ def train_autoencoder(
         lr=cfg.lr,
         steps=cfg.steps,
         checkpoint_every=cfg.checkpoint_every,
-        make_step=make_step,
+        batches=partial(roi_batches, model, cfg, seed),
+        loss=loss,
         title=f"auto-encoder {model.name}",
         resume=resume,
         progress=progress,
         precision=precision,
+        renderer=renderer,
+        prefetch=cfg.prefetch,
     )
 
 

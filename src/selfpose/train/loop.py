@@ -11,15 +11,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
 from selfpose.train.log import TrainingLog
 from selfpose.train.precision import autocast
+from selfpose.train.prefetch import Prefetcher, SourceFactory
 
-StepFunction = Callable[[int], dict[str, torch.Tensor]]
-"""Given the step index, compute one batch's losses; the first entry is the one minimised."""
+LossFunction = Callable[[Any], dict[str, torch.Tensor]]
+"""Given one batch, compute its losses; the first entry is the one minimised."""
 
 
 def run_training(
@@ -31,18 +33,24 @@ def run_training(
     lr: float,
     steps: int,
     checkpoint_every: int,
-    make_step: Callable[[], StepFunction],
+    batches: SourceFactory,
+    loss: LossFunction,
     title: str,
     resume: bool = True,
     progress: bool = True,
     precision: str = "fp32",
+    renderer=None,
+    prefetch: bool = False,
 ) -> Path:
     """Train ``net`` to ``steps`` steps with Adam; returns ``ckpt_path``.
 
-    ``make_step`` is called only when there is training left to do (it builds the
-    data source). ``precision`` is a resolved :mod:`selfpose.train.precision`
-    (``"bf16"`` runs each step under autocast with the network in channels-last
-    order; step functions return float32 losses). The loss log is ``<kind>_log.jsonl`` and the curves
+    ``batches`` (:mod:`selfpose.train.prefetch`) is called only when there is
+    training left to do: in this process with ``renderer``, or, with
+    ``prefetch``, in a worker process that makes the next batches while a step
+    trains (same batches, less idle CPU). ``loss`` turns a batch into losses.
+    ``precision`` is a resolved :mod:`selfpose.train.precision` (``"bf16"`` runs
+    each step under autocast with the network in channels-last order; losses
+    come back in float32). The loss log is ``<kind>_log.jsonl`` and the curves
     ``<kind>_loss.png`` beside the checkpoint.
     """
     from tqdm import tqdm
@@ -58,7 +66,7 @@ def run_training(
     if step >= steps:
         return ckpt_path
     log = TrainingLog(ckpt_path.parent / f"{kind}_log.jsonl", resume_from_step=step)
-    step_fn = make_step()
+    source = Prefetcher(batches, start=step) if prefetch else batches(renderer)
 
     def save() -> None:
         save_checkpoint(ckpt_path, Checkpoint(kind, meta, net.state_dict(), opt.state_dict(), step))
@@ -71,17 +79,18 @@ def run_training(
         while step < steps:
             for group in opt.param_groups:
                 group["lr"] = lr * 0.5 * (1 + math.cos(math.pi * step / steps))
+            batch = source(step)
             with autocast(precision):
-                losses = step_fn(step)
-            loss = next(iter(losses.values()))
+                losses = loss(batch)
+            total = next(iter(losses.values()))
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            total.backward()
             opt.step()
             step += 1
             if step % 10 == 0 or step == steps:
                 log.log(step, **{k: v.item() for k, v in losses.items()})
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.4f}")
+            bar.set_postfix(loss=f"{total.item():.4f}")
             if step % checkpoint_every == 0:
                 save()
     except KeyboardInterrupt:
@@ -89,6 +98,8 @@ def run_training(
         raise
     finally:
         bar.close()
+        if isinstance(source, Prefetcher):
+            source.close()
     save()
     net.to(memory_format=torch.contiguous_format)
     log.plot(ckpt_path.parent / f"{kind}_loss.png", title=title)

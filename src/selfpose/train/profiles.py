@@ -22,6 +22,7 @@ class SegmentationTraining:
     reuse_rotated: bool = False  # each rendered scene also serves, turned by 180°, in the next step (half the rendering)
     checkpoint_every: int = 250
     precision: str = "auto"  # selfpose.train.precision: bfloat16 autocast where the hardware has it
+    prefetch: bool = True  # render the next batches in a worker process while a step trains (same batches, ~20% faster)
     synthetic: SyntheticConfig = SyntheticConfig()
 
 
@@ -34,6 +35,7 @@ class AutoencoderTraining:
     render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
     checkpoint_every: int = 250
     precision: str = "auto"
+    prefetch: bool = False  # measured no gain here: rendering 64-px views is a small share of a step
     augmentation: RoiAugmentation = RoiAugmentation()  # masked inputs by default (see selfpose.data.roi_views)
     reuse_renders: bool = True  # each rendered view also serves, re-augmented, in the next batch (see RoiViews)
 

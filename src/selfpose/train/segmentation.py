@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ def segmentation_meta(models: list[ObjectModel], cfg: SegmentationTraining, seed
         "classes": [m.name for m in models],
         "model_hashes": [m.content_hash for m in models],
         "net": net_config(models, cfg).to_meta(),
-        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "steps")},
+        "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "steps", "prefetch")},
         "seed": seed,
     }
 
@@ -103,6 +104,12 @@ class SceneBatches:
         return self.cached[i]
 
 
+def scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, seed: int, renderer=None) -> SceneBatches:
+    """The training batches of ``cfg`` (a picklable factory for :mod:`selfpose.train.prefetch`)."""
+    scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
+    return SceneBatches(scenes, cfg.batch_size, cfg.use_depth, cfg.reuse_rotated)
+
+
 def train_segmentation(
     models: list[ObjectModel],
     cfg: SegmentationTraining,
@@ -132,19 +139,12 @@ def train_segmentation(
     net = SegmentationNet(net_config(models, cfg))
     precision = resolve(cfg.precision)
 
-    def make_step():
-        scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
-        weights = torch.ones(len(models) + 1)
-        weights[0] = BACKGROUND_WEIGHT
+    weights = torch.ones(len(models) + 1)
+    weights[0] = BACKGROUND_WEIGHT
 
-        batches = SceneBatches(scenes, cfg.batch_size, cfg.use_depth, cfg.reuse_rotated)
-
-        def step(i: int) -> dict[str, torch.Tensor]:
-            batch = batches(i)
-            out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
-            return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
-
-        return step
+    def loss(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
+        return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
 
     return run_training(
         kind=KIND,
@@ -154,11 +154,14 @@ def train_segmentation(
         lr=cfg.lr,
         steps=cfg.steps,
         checkpoint_every=cfg.checkpoint_every,
-        make_step=make_step,
+        batches=partial(scene_batches, models, cfg, seed),
+        loss=loss,
         title=f"segmentation ({len(models)} objects)",
         resume=resume,
         progress=progress,
         precision=precision,
+        renderer=renderer,
+        prefetch=cfg.prefetch,
     )
 
 
