@@ -10,7 +10,10 @@ the simulated world (whose appearance differs):
   best codebook entry is within 15° of the truth, symmetry-aware; and, as a diagnostic, the
   same with the true mask (what a perfect segmentation would give).
 
-Usage: python benchmarks/bench_perception.py [--profile quick] [--scenes 60] [--snapshots 12] [--json out/perception.json]
+Before training it times two fixed workloads (a batch of synthetic scenes, a
+segmentation network step) as a reference of the host's speed.
+
+Usage: python benchmarks/bench_perception.py [--profile quick] [--scenes 400] [--snapshots 48] [--json out/perception.json]
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from selfpose.objects.catalog import Catalog
 from selfpose.perception.codebook import encode_images
 from selfpose.perception.detector import ObjectDetector
 from selfpose.perception.roi import crop_masked_roi, crop_roi, ray_rotation, roi_side
-from selfpose.train.perception import PerceptionModels, train_perception
+from selfpose.train.perception import PerceptionModels, profile_models, train_perception
 from selfpose.train.profiles import get_profile
 
 
@@ -137,11 +140,51 @@ def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalo
     return scores.summary()
 
 
+def host_reference(models, cfg, renderer) -> dict:
+    """Two fixed workloads timed before training, so training times from different days can be compared.
+
+    This host's speed has varied by up to 1.7× between days; a training time
+    means little without the speed of the machine it was measured on.
+    """
+    import torch
+
+    from selfpose.perception.segmentation import SegmentationNet, segmentation_loss
+    from selfpose.train.precision import autocast, channels_last, resolve
+    from selfpose.train.segmentation import net_config, scene_batches
+
+    batches = scene_batches(models, cfg, seed=12_345, renderer=renderer)
+    batches(0)
+    t0 = time.perf_counter()
+    data = [batches(i) for i in range(1, 21)]
+    scene_ms = (time.perf_counter() - t0) / 20 * 1000
+    precision = resolve(cfg.precision)
+    torch.manual_seed(0)
+    net = SegmentationNet(net_config(models, cfg))
+    if precision == "bf16":
+        net = net.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+
+    def step(b) -> None:
+        with autocast(precision):
+            out = {k: v.float() for k, v in net(channels_last(b["rgb"], precision)).items()}
+            loss = segmentation_loss(out, b["labels"], b["directions"], b["centre_depth"])["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    for b in data[:3]:
+        step(b)
+    t0 = time.perf_counter()
+    for b in data:
+        step(b)
+    return {"scene_batch_ms": scene_ms, "network_step_ms": (time.perf_counter() - t0) / len(data) * 1000}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="quick")
-    ap.add_argument("--scenes", type=int, default=60)
-    ap.add_argument("--snapshots", type=int, default=12)
+    ap.add_argument("--scenes", type=int, default=400)
+    ap.add_argument("--snapshots", type=int, default=48)
     ap.add_argument("--json", type=Path, default=Path("out/bench_perception.json"))
     args = ap.parse_args()
 
@@ -151,11 +194,13 @@ def main() -> None:
     profile = get_profile(args.profile)
     catalog = Catalog()
     renderer = Renderer()
+    ref = host_reference(profile_models(profile, catalog), profile.segmentation, renderer)
+    print(f"host reference: a segmentation batch of synthetic scenes {ref['scene_batch_ms']:.0f} ms, a segmentation network step {ref['network_step_ms']:.0f} ms")
     t0 = time.perf_counter()
     perception = train_perception(profile, catalog, renderer=renderer, progress=True)
     train_s = time.perf_counter() - t0
     print(f"profile {profile.name}: {len(profile.objects)} objects; training + codebooks (or cache reuse) took {train_s / 60:.1f} min")
-    result = {"profile": profile.name, "objects": list(profile.objects), "train_minutes": train_s / 60}
+    result = {"profile": profile.name, "objects": list(profile.objects), "train_minutes": train_s / 60, "host_reference": ref}
     t0 = time.perf_counter()
     result["synthetic"] = synthetic_scores(perception, profile, args.scenes, renderer)
     print(f"synthetic test scenes ({args.scenes}, evaluated in {time.perf_counter() - t0:.0f} s)")

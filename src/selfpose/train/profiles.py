@@ -28,10 +28,10 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 1800
+    steps: int = 2000
     batch_size: int = 32
     lr: float = 1e-3
-    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32)
+    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32, decoder_width=16)
     render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
     checkpoint_every: int = 250
     precision: str = "auto"
