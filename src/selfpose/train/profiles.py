@@ -13,7 +13,7 @@ QUICK_OBJECTS = ("tomato_soup_can", "cracker_box", "mustard_bottle", "mug", "foa
 
 @dataclass(frozen=True)
 class SegmentationTraining:
-    steps: int = 3800
+    steps: int = 4600
     batch_size: int = 8
     lr: float = 2e-3
     width: int = 16
