@@ -86,3 +86,10 @@ def test_a_failing_worker_raises_with_its_traceback():
         assert int(ahead(0)["i"]) == 0 and int(ahead(1)["i"]) == 1
         with pytest.raises(PrefetchError, match="scene 2 has no objects"):
             ahead(2)
+
+
+def test_after_a_failure_the_prefetcher_starts_again_where_it_is_asked():
+    with Prefetcher(failing_source, start=2) as ahead:
+        with pytest.raises(PrefetchError):
+            ahead(2)
+        assert int(ahead(3)["i"]) == 3

@@ -108,20 +108,23 @@ class Prefetcher:
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "selfpose.train.prefetch"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=dict(os.environ)
         )
-        _send(self._proc.stdin, {"sys_path": list(sys.path)})  # plain data first, so the worker can import what the factory needs
-        _send(self._proc.stdin, {"factory": self.factory, "start": start, "ahead": self.ahead})
         self._next = start
+        try:
+            _send(self._proc.stdin, {"sys_path": list(sys.path)})  # plain data first, so the worker can import what the factory needs
+            _send(self._proc.stdin, {"factory": self.factory, "start": start, "ahead": self.ahead})
+        except BrokenPipeError:
+            pass  # the worker died at start; the first batch request reports it
 
     def __call__(self, index: int) -> Any:
         index = int(index)
-        if index != self._next:
+        if self._proc is None or index != self._next:
             self.close()
             self._start(index)
         try:
             kind, payload = _receive(self._proc.stdout)
         except EOFError:
             code = self._proc.wait()
-            self._proc = None
+            self.close()
             raise PrefetchError(f"the batch worker process exited (code {code}) before step {index}; its error output is above") from None
         if kind == "error":
             self.close()
