@@ -135,6 +135,21 @@ def test_true_masks_and_silhouettes(clean):
     assert all(np.all(frame.depth[truth.mask(i)] > 0) for i in masks)
 
 
+def test_silhouettes_follow_the_pixel_centre_rule_of_a_renderer(clean, cache):
+    """full_mask is what a renderer sampling pixel centres draws, not a ring wider (BOP's mask_visib / mask)."""
+    from selfpose.render.renderer import Renderer
+
+    frame = clean.camera.capture()
+    truth = clean.oracle.truth(frame)
+    catalog = Catalog(cache)
+    with Renderer() as renderer:
+        for i, name in truth.names.items():
+            drawn = renderer.render(truth.K, (160, 120), [(catalog.get(name), truth.T_cam_obj[i])]).mask > 0
+            full = clean.oracle.full_mask(frame, i)
+            assert drawn.sum() > 100
+            assert (drawn & full).sum() / (drawn | full).sum() > 0.96, name  # a one-pixel ring: 0.91–0.96
+
+
 def test_oracle_refuses_frames_it_did_not_take(clean):
     frame = clean.camera.capture()
     forged = dataclasses.replace(frame, timestamp=frame.timestamp + 1.0)

@@ -138,10 +138,20 @@ class Oracle:
             # outside turns clockwise in image coordinates (y down): a negative cross product
             e1, e2 = tri_uv[:, 1] - tri_uv[:, 0], tri_uv[:, 2] - tri_uv[:, 0]
             front = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] <= 0
-            shift = 4
-            poly = np.round(np.clip(tri_uv[front], -1e5, 1e5) * (1 << shift)).astype(np.int32)
-            for tri in poly:  # one by one: fillPoly on many contours would cancel overlaps
-                cv2.fillConvexPoly(out, tri, 1, lineType=cv2.LINE_8, shift=shift)
+            # OpenCV fills every pixel a triangle's edge touches, a one-pixel ring around the
+            # silhouette where a renderer samples pixel centres; filling at 4× and keeping the
+            # pixels at least half covered follows the pixel-centre rule to a quarter pixel.
+            ss, shift = 4, 4
+            tri_uv = np.clip(tri_uv[front], -1e5, 1e5)
+            x0, y0 = np.maximum(np.floor(tri_uv.reshape(-1, 2).min(axis=0)).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(tri_uv.reshape(-1, 2).max(axis=0)).astype(int) + 1, (w, h))
+            if len(tri_uv) and x1 > x0 and y1 > y0:  # the silhouette's box within the image, at 4×
+                fine = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)
+                # pixel centres at integers: pixel x covers [x − ½, x + ½); sub-pixel j of it is centred at ss·x + j
+                sub = (tri_uv - (x0, y0) + 0.5) * ss - 0.5
+                for tri in np.round(sub * (1 << shift)).astype(np.int32):  # one by one: fillPoly would cancel overlaps
+                    cv2.fillConvexPoly(fine, tri, 1, lineType=cv2.LINE_8, shift=shift)
+                out[y0:y1, x0:x1] = fine.reshape(y1 - y0, ss, x1 - x0, ss).sum(axis=(1, 3)) * 2 >= ss * ss
         return out.astype(bool)
 
     # -- internals -------------------------------------------------------------------------
