@@ -143,9 +143,10 @@ class Oracle:
             # pixels at least half covered follows the pixel-centre rule to a quarter pixel.
             ss, shift = 4, 4
             tri_uv = np.clip(tri_uv[front], -1e5, 1e5)
-            x0, y0 = np.maximum(np.floor(tri_uv.reshape(-1, 2).min(axis=0)).astype(int), 0)
-            x1, y1 = np.minimum(np.ceil(tri_uv.reshape(-1, 2).max(axis=0)).astype(int) + 1, (w, h))
-            if len(tri_uv) and x1 > x0 and y1 > y0:  # the silhouette's box within the image, at 4×
+            corners = tri_uv.reshape(-1, 2)
+            x0, y0 = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0) if len(corners) else (0, 0)
+            x1, y1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + 1, (w, h)) if len(corners) else (0, 0)
+            if x1 > x0 and y1 > y0:  # the silhouette's box within the image, at 4×
                 fine = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)
                 # pixel centres at integers: pixel x covers [x − ½, x + ½); sub-pixel j of it is centred at ss·x + j
                 sub = (tri_uv - (x0, y0) + 0.5) * ss - 0.5
