@@ -8,12 +8,16 @@ train and evaluate.
 
 import os as _os
 
-# Rendering (llvmpipe), physics and PyTorch share a laptop's few cores. OpenMP's
-# default busy-waiting makes PyTorch up to 20× slower whenever another busy
-# thread or process is on the same cores (measured here: a 0.14 s training step
-# took 6.9 s next to one other process); passive waiting costs nothing when
-# alone. Only a default: an explicit OMP_WAIT_POLICY wins, and it has no effect
-# if torch was imported before selfpose.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# PyTorch's OpenMP threads wait for work by spinning, then sleep. How long they
+# spin matters on a laptop's few cores, shared with llvmpipe's and the batch
+# worker's threads. Measured on 2 cores (2026-12-14, training steps of the
+# quick profile): sleeping at once (OMP_WAIT_POLICY=PASSIVE, this package's
+# default until then) made a segmentation network step 1.8× slower (140 vs
+# 77 ms, with 8× more page faults) and training 15–25% slower; a short spin of
+# 10,000 iterations was as fast as spinning forever when alone, and faster
+# than 1,000 or 30,000 with the batch worker beside it. Only a default: an explicit OMP_WAIT_POLICY or
+# GOMP_SPINCOUNT wins, and none of this applies if torch was imported first.
+if "OMP_WAIT_POLICY" not in _os.environ:
+    _os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
 __version__ = "0.1.0"
