@@ -140,18 +140,22 @@ def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalo
     return scores.summary()
 
 
-def host_reference(models, cfg, renderer) -> dict:
+def host_reference(models, renderer) -> dict:
     """Two fixed workloads timed before training, so training times from different days can be compared.
 
-    This host's speed has varied by up to 1.7× between days; a training time
-    means little without the speed of the machine it was measured on.
+    A training time means little without the speed of the machine it was
+    measured on. The workloads do not follow the profile: a batch of 8
+    synthetic scenes at 160×120 and a step of a 4-stage, width-16 RGB-D
+    network with losses at full resolution.
     """
     import torch
 
     from selfpose.perception.segmentation import SegmentationNet, segmentation_loss
     from selfpose.train.precision import autocast, channels_last, resolve
+    from selfpose.train.profiles import SegmentationTraining
     from selfpose.train.segmentation import net_config, scene_batches
 
+    cfg = SegmentationTraining(batch_size=8, width=16, stages=4, use_depth=True, reuse_rotated=False, half_resolution_loss=False)
     batches = scene_batches(models, cfg, seed=12_345, renderer=renderer)
     batches(0)
     t0 = time.perf_counter()
@@ -194,7 +198,7 @@ def main() -> None:
     profile = get_profile(args.profile)
     catalog = Catalog()
     renderer = Renderer()
-    ref = host_reference(profile_models(profile, catalog), profile.segmentation, renderer)
+    ref = host_reference(profile_models(profile, catalog), renderer)
     print(f"host reference: a segmentation batch of synthetic scenes {ref['scene_batch_ms']:.0f} ms, a segmentation network step {ref['network_step_ms']:.0f} ms")
     t0 = time.perf_counter()
     perception = train_perception(profile, catalog, renderer=renderer, progress=True)

@@ -185,6 +185,23 @@ def test_batch_equals_single_renders(renderer):
     assert batch.mask[4][:, -1].any() or batch.mask[4][0].any()
 
 
+def test_a_second_lighting_in_the_same_pass_gives_the_images_of_a_second_render(renderer):
+    model = box_model(texture=two_tone_texture(), specular=0.5)
+    rng = np.random.default_rng(4)
+    poses = np.stack([make_transform(axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)), [0.0, 0.0, 0.35]) for _ in range(3)])
+    K = intrinsics(150.0, 150.0, 23.5, 23.5)
+    warm = Lighting(lights=(Light(position=(0.3, -0.2, 0.0), color=(1.0, 0.8, 0.6)), Light(direction=(0.0, 1.0, 0.5), intensity=0.4)), ambient=0.3)
+    dim = Lighting(lights=(Light(direction=(-1.0, 0.0, 0.3), intensity=0.6),), ambient=0.1)
+    both = renderer.render_batch(model, K, 48, poses, warm, second_lighting=dim, background=(10, 20, 30))
+    first = renderer.render_batch(model, K, 48, poses, warm, background=(10, 20, 30))
+    second = renderer.render_batch(model, K, 48, poses, dim, background=(10, 20, 30))
+    assert first.rgb2 is None
+    assert np.array_equal(both.rgb, first.rgb) and np.array_equal(both.mask, first.mask)
+    assert np.array_equal(both.rgb2, second.rgb)
+    assert not np.array_equal(both.rgb, both.rgb2)
+    assert (both.rgb2[both.mask == 0] == (10, 20, 30)).all()
+
+
 def test_texture_and_vertex_colours_show_their_colour(renderer):
     K = intrinsics(200.0, 200.0, 31.5, 31.5)
     T = make_transform(np.eye(3), [0, 0, 0.3])

@@ -15,7 +15,7 @@ from selfpose.evaluate.perception import SegmentationScore
 from selfpose.perception.autoencoder import AutoencoderConfig
 from selfpose.perception.codebook import build_codebook, encode_images, rotate_in_plane
 from selfpose.perception.rotation_grid import RotationGrid, rot_z
-from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, predict, segmentation_loss
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, predict, segmentation_loss
 from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
 from selfpose.train.checkpoint import CheckpointError
 from selfpose.train.precision import cpu_has_bf16, resolve
@@ -109,6 +109,40 @@ def test_scene_batches_are_pure_in_the_step_and_keep_only_what_the_next_step_nee
     again = SceneBatches(scenes, batch_size=4, use_depth=True, reuse_rotated=reuse)(3)
     for k in again:
         torch.testing.assert_close(again[k], seen[3][k], msg=k)
+
+
+def test_half_resolution_targets_take_each_block_s_majority_class_and_its_pixels_only():
+    labels = torch.zeros(1, 4, 4, dtype=torch.int64)
+    labels[0, :2, :2] = 1  # block (0, 0): all class 1
+    labels[0, :2, 2:] = torch.tensor([[1, 2], [2, 2]])  # block (0, 1): class 2 in three pixels
+    labels[0, 2:, :2] = torch.tensor([[1, 0], [0, 0]])  # block (1, 0): background wins
+    labels[0, 2:, 2:] = torch.tensor([[1, 1], [0, 0]])  # block (1, 1): a tie goes to background
+    directions = torch.zeros(1, 2, 4, 4)
+    directions[0, 0][labels[0] == 1] = 1.0  # class 1 points right (+u)
+    directions[0, 1][labels[0] == 2] = 1.0  # class 2 points down (+v)
+    depth = labels.float() * 0.5  # class 1 at 0.5 m, class 2 at 1 m
+    half, dirs, z = halve_targets(labels, directions, depth, num_classes=2)
+    assert half.tolist() == [[[1, 2], [0, 0]]]
+    torch.testing.assert_close(dirs[0, :, 0, 0], torch.tensor([1.0, 0.0]))
+    torch.testing.assert_close(dirs[0, :, 0, 1], torch.tensor([0.0, 1.0]))  # the class-1 pixel is left out
+    assert (dirs[0, :, 1] == 0).all() and (z[0, 1] == 0).all()
+    torch.testing.assert_close(z[0, 0], torch.tensor([0.5, 1.0]))
+    with pytest.raises(ValueError, match="even"):
+        halve_targets(labels[:, :3], directions[:, :, :3], depth[:, :3], num_classes=2)
+
+
+def test_half_resolution_loss_trains_on_the_network_s_own_grid(tmp_path, boxes, renderer):
+    cfg = SegmentationTraining(steps=40, batch_size=4, width=8, stages=2, half_resolution_loss=True, precision="fp32", synthetic=TINY_SCENES)
+    batch = SceneBatches(SyntheticScenes(boxes, TINY_SCENES, seed=0, renderer=renderer), 4, False, False, half_targets=True)(0)
+    h, w = TINY_SCENES.height, TINY_SCENES.width
+    assert batch["rgb"].shape[-2:] == (h, w) and batch["labels"].shape[-2:] == (h // 2, w // 2)
+    net = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2))
+    assert net(batch["rgb"], full_size=False)["logits"].shape[-2:] == (h // 2, w // 2)
+    train_segmentation(boxes, cfg, out_dir=tmp_path, progress=False, renderer=renderer)
+    rows = _loss_curve(tmp_path / "segmentation_log.jsonl")
+    assert np.mean([r["total"] for r in rows[2:]]) < rows[0]["total"]
+    net, _ = load_segmentation(tmp_path / "segmentation.pt")
+    assert predict(net, np.zeros((h, w, 3), np.uint8), np.ones((h, w), np.float32))["labels"].shape == (h, w)  # inference at full size
 
 
 def test_tiny_segmentation_network_overfits_eight_images(boxes, renderer):

@@ -129,10 +129,9 @@ class RoiViews:
     def _render(self, rng, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """n random rotations (n, 3, 3), their clean renderings, and renderings (rgb, mask) under random lights."""
         R = np.stack([random_rotation(rng) for _ in range(n)])
-        poses = self.poses(R)
-        target = self.renderer.render_batch(self.model, self.K, self.size, poses, CLEAN_LIGHTING).rgb
-        lit = self.renderer.render_batch(self.model, self.K, self.size, poses, self._random_lighting(rng))
-        return R, target, lit.rgb, lit.mask
+        # One pass for both lightings: the geometry is most of the cost on a CPU.
+        out = self.renderer.render_batch(self.model, self.K, self.size, self.poses(R), self._random_lighting(rng), second_lighting=CLEAN_LIGHTING)
+        return R, out.rgb2, out.rgb, out.mask
 
     def _random_lighting(self, rng) -> Lighting:
         lights = []

@@ -74,7 +74,13 @@ class SegmentationNet(nn.Module):
         self.head_depth = nn.Conv2d(widths[0], 1, 1)
         self.register_buffer("mean", torch.tensor([0.45, 0.45, 0.45, 0.5][:cin]).view(1, cin, 1, 1))
 
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, x: torch.Tensor, full_size: bool = True) -> dict[str, torch.Tensor]:
+        """The three heads at the input's size, or with ``full_size=False`` at the network's half resolution.
+
+        Training can compute its losses at half resolution against targets
+        reduced by :func:`halve_targets` and skip the upsampling (see
+        ``SegmentationTraining.half_resolution_loss``).
+        """
         size = x.shape[-2:]
         x = x - self.mean
         skips = [self.stem(x)]
@@ -86,7 +92,7 @@ class SegmentationNet(nn.Module):
             y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             y = up(torch.cat([y, skip], dim=1))
         def full(t: torch.Tensor) -> torch.Tensor:
-            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
+            return F.interpolate(t, size=size, mode="bilinear", align_corners=False) if full_size else t
 
         direction = F.normalize(full(self.head_dir(y)), dim=1, eps=1e-6)
         depth = F.softplus(full(self.head_depth(y))) + 0.05
@@ -118,6 +124,31 @@ def segmentation_loss(
     l_depth = (torch.abs(out["depth"][:, 0] - centre_depth) * fg[:, 0]).sum() / n
     total = ce + l_dir + 0.5 * l_depth
     return {"total": total, "class": ce, "direction": l_dir, "depth": l_depth}
+
+
+def halve_targets(labels: torch.Tensor, directions: torch.Tensor, centre_depth: torch.Tensor, num_classes: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Targets of :func:`segmentation_loss` at half resolution, one value per 2 × 2 block of pixels.
+
+    A block takes its most frequent class (background on a tie), and the mean
+    direction (renormalised) and centre depth of its pixels of that class, so
+    a block on the border of two objects does not mix their centres. The half-
+    resolution grid is the one :class:`SegmentationNet` computes on (its
+    stride-2 stem), whose pixel centres are the centres of the blocks.
+
+    Args: labels (B, H, W) int64, directions (B, 2, H, W), centre_depth (B, H, W), with H and W even.
+    Returns the same three at (H/2, W/2).
+    """
+    h, w = labels.shape[-2:]
+    if h % 2 or w % 2:
+        raise ValueError(f"halve_targets needs an even image size, got {w}x{h}")
+    share = F.avg_pool2d(F.one_hot(labels, num_classes + 1).permute(0, 3, 1, 2).float(), 2)
+    half = share.argmax(1)
+    same = (labels == half.repeat_interleave(2, 1).repeat_interleave(2, 2)).unsqueeze(1).float()
+    count = F.avg_pool2d(same, 2).clamp(min=1e-6)
+    dirs = F.normalize(F.avg_pool2d(directions * same, 2) / count, dim=1, eps=1e-6)
+    fg = (half > 0).unsqueeze(1).float()
+    depth = F.avg_pool2d(centre_depth.unsqueeze(1) * same, 2) / count
+    return half, dirs * fg, (depth * fg)[:, 0]
 
 
 def network_input(rgb: np.ndarray, depth: np.ndarray | None = None) -> torch.Tensor:

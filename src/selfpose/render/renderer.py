@@ -113,6 +113,11 @@ uniform vec3 u_ambient;
 uniform int u_num_lights;
 uniform vec4 u_light_vec[MAX_LIGHTS];       // xyz position (w = 1) or travel direction (w = 0)
 uniform vec3 u_light_radiance[MAX_LIGHTS];
+// a second lighting, shaded into attachment 3 when u_num_lights2 >= 0 (same geometry, one pass)
+uniform vec3 u_ambient2;
+uniform int u_num_lights2;
+uniform vec4 u_light_vec2[MAX_LIGHTS];
+uniform vec3 u_light_radiance2[MAX_LIGHTS];
 uniform float u_specular;
 uniform float u_shininess;
 uniform float u_instance_id;  // 1..255, stored in a normalized 8-bit attachment as id / 255
@@ -120,12 +125,28 @@ uniform float u_instance_id;  // 1..255, stored in a normalized 8-bit attachment
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out float f_depth;
 layout(location = 2) out float f_mask;
+layout(location = 3) out vec4 f_color2;
 
 vec3 srgb_to_linear(vec3 c) {
     return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c));
 }
 vec3 linear_to_srgb(vec3 c) {
     return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), c));
+}
+
+vec4 shade(vec3 albedo, vec3 N, vec3 V, vec3 ambient, int num_lights, vec4 light_vec[MAX_LIGHTS], vec3 radiance[MAX_LIGHTS]) {
+    vec3 diffuse = ambient;
+    vec3 highlight = vec3(0.0);
+    for (int i = 0; i < num_lights; ++i) {
+        vec3 L = light_vec[i].w > 0.5 ? normalize(light_vec[i].xyz - v_pos_cam) : -light_vec[i].xyz;
+        float ndl = dot(N, L);
+        if (ndl > 0.0) {
+            diffuse += radiance[i] * ndl;
+            vec3 R = reflect(-L, N);
+            highlight += radiance[i] * (u_specular * pow(max(dot(R, V), 0.0), u_shininess));
+        }
+    }
+    return vec4(linear_to_srgb(clamp(albedo * diffuse + highlight, 0.0, 1.0)), 1.0);
 }
 
 void main() {
@@ -137,18 +158,9 @@ void main() {
     vec3 V = normalize(-v_pos_cam);
     vec3 N = normalize(v_normal_cam);
     if (dot(N, V) < 0.0) N = -N;  // two-sided: open meshes show their inside
-    vec3 diffuse = u_ambient;
-    vec3 highlight = vec3(0.0);
-    for (int i = 0; i < u_num_lights; ++i) {
-        vec3 L = u_light_vec[i].w > 0.5 ? normalize(u_light_vec[i].xyz - v_pos_cam) : -u_light_vec[i].xyz;
-        float ndl = dot(N, L);
-        if (ndl > 0.0) {
-            diffuse += u_light_radiance[i] * ndl;
-            vec3 R = reflect(-L, N);
-            highlight += u_light_radiance[i] * (u_specular * pow(max(dot(R, V), 0.0), u_shininess));
-        }
-    }
-    f_color = vec4(linear_to_srgb(clamp(albedo * diffuse + highlight, 0.0, 1.0)), 1.0);
+    f_color = shade(albedo, N, V, u_ambient, u_num_lights, u_light_vec, u_light_radiance);
+    f_color2 = vec4(0.0);
+    if (u_num_lights2 >= 0) f_color2 = shade(albedo, N, V, u_ambient2, u_num_lights2, u_light_vec2, u_light_radiance2);
     f_depth = v_pos_cam.z;
     f_mask = u_instance_id / 255.0;
 }
@@ -164,11 +176,13 @@ class RenderOutput:
         depth: (..., H, W) float32, camera-frame z in metres; 0 where nothing was drawn.
         mask: (..., H, W) uint8 instance ids: 0 background, i + 1 for the i-th object
             of :meth:`Renderer.render`'s list; 1 for the object of :meth:`Renderer.render_batch`.
+        rgb2: like ``rgb``, under :meth:`Renderer.render_batch`'s ``second_lighting``; else None.
     """
 
     rgb: np.ndarray
     depth: np.ndarray
     mask: np.ndarray
+    rgb2: np.ndarray | None = None
 
 
 @dataclass
@@ -203,7 +217,9 @@ def _clip_factors(K: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def _fill_background(out: RenderOutput, background: tuple[int, int, int]) -> None:
     if any(background):
-        out.rgb[out.mask == 0] = np.asarray(background, dtype=np.uint8)
+        for rgb in (out.rgb, out.rgb2):
+            if rgb is not None:
+                rgb[out.mask == 0] = np.asarray(background, dtype=np.uint8)
 
 
 def _closed_outward(model: ObjectModel) -> bool:
@@ -390,6 +406,7 @@ class Renderer:
         *,
         material: MaterialChoice = "catalog",
         background: tuple[int, int, int] = (0, 0, 0),
+        second_lighting: Lighting | None = None,
     ) -> RenderOutput:
         """Render N views of one model into N RoI images, ``max_views_per_draw`` per instanced draw.
 
@@ -401,10 +418,14 @@ class Renderer:
             lighting: lights in the camera frame, shared by all views.
             material: ``"catalog"`` or ``"physical"``.
             background: sRGB colour (0–255) of empty pixels.
+            second_lighting: also shade every view under these lights, in the same pass
+                (``rgb2``; the same images as a second call with this lighting, for the
+                cost of shading alone: geometry and rasterization are shared).
 
         Returns:
             RenderOutput with rgb (N, h, w, 3) uint8, depth (N, h, w) float32 metres,
-            mask (N, h, w) uint8 (1 on the object). Identical to N calls of :meth:`render`.
+            mask (N, h, w) uint8 (1 on the object), and with ``second_lighting`` rgb2
+            (N, h, w, 3) uint8. Identical to N calls of :meth:`render`.
         """
         self._check_live()
         poses = np.asarray(poses, dtype=np.float64)
@@ -418,6 +439,7 @@ class Renderer:
             rgb=np.empty((n, h, w, 3), dtype=np.uint8),
             depth=np.empty((n, h, w), dtype=np.float32),
             mask=np.empty((n, h, w), dtype=np.uint8),
+            rgb2=np.empty((n, h, w, 3), dtype=np.uint8) if second_lighting is not None else None,
         )
         if n == 0:
             return out
@@ -431,8 +453,9 @@ class Renderer:
             for start in range(0, n, per_draw):
                 stop = min(start + per_draw, n)
                 fbo = self._begin(w, tiles * h)
-                self._draw(model, material, instances[start:stop], lighting, tiles=tiles, instance_id=1)
-                self._read(fbo, w, (stop - start) * h, out.rgb[start:stop], out.depth[start:stop], out.mask[start:stop])
+                self._draw(model, material, instances[start:stop], lighting, tiles=tiles, instance_id=1, second_lighting=second_lighting)
+                rgb2 = out.rgb2[start:stop] if out.rgb2 is not None else None
+                self._read(fbo, w, (stop - start) * h, out.rgb[start:stop], out.depth[start:stop], out.mask[start:stop], rgb2)
         _fill_background(out, background)
         return out
 
@@ -508,6 +531,7 @@ class Renderer:
                 self._ctx.texture((width, height), 1, dtype="f4"),  # camera z, metres
                 # instance id as an 8-bit normalized channel: integer attachments are not defined for glClear
                 self._ctx.texture((width, height), 1),
+                self._ctx.texture((width, height), 4),  # sRGB colour under a second lighting
             )
             depth = self._ctx.depth_renderbuffer((width, height))
             fbo = self._ctx.framebuffer(color_attachments=list(attachments), depth_attachment=depth)
@@ -531,12 +555,14 @@ class Renderer:
         return fbo
 
     @staticmethod
-    def _read(fbo, width: int, height: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray) -> None:
+    def _read(fbo, width: int, height: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, rgb2: np.ndarray | None = None) -> None:
         """Read the region (0, 0, width, height) into contiguous arrays of height·width pixels."""
         viewport = (0, 0, width, height)
         fbo.read_into(rgb, viewport=viewport, components=3, attachment=0)
         fbo.read_into(depth, viewport=viewport, components=1, attachment=1, dtype="f4")
         fbo.read_into(mask, viewport=viewport, components=1, attachment=2)
+        if rgb2 is not None:
+            fbo.read_into(rgb2, viewport=viewport, components=3, attachment=3)
 
     def _mesh(self, model: ObjectModel) -> _GpuMesh:
         key = model.content_hash
@@ -595,6 +621,7 @@ class Renderer:
         lighting: Lighting | None,
         tiles: int,
         instance_id: int,
+        second_lighting: Lighting | None = None,
     ) -> None:
         gm = self._material(model, which)
         cull = self._meshes[model.content_hash].closed if self.cull_back_faces is None else self.cull_back_faces
@@ -608,20 +635,15 @@ class Renderer:
             self._instances.orphan(count * _INSTANCE_FLOATS * 4)
         self._instances.write(np.ascontiguousarray(instances, dtype=np.float32).tobytes())
         program = gm.vao.program
-        lighting = Lighting() if lighting is None else lighting
-        vec = np.zeros((MAX_LIGHTS, 4), dtype=np.float32)
-        radiance = np.zeros((MAX_LIGHTS, 3), dtype=np.float32)
-        for i, light in enumerate(lighting.lights):
-            vec[i] = (*light.position, 1.0) if light.position is not None else (*light.direction, 0.0)
-            radiance[i] = light.radiance
         a = (self.far + self.near) / (self.far - self.near)
         b = -2.0 * self.far * self.near / (self.far - self.near)
         program["u_tiles"].value = float(tiles)
         program["u_depth_map"].value = (a, b)
-        program["u_ambient"].value = lighting.ambient
-        program["u_num_lights"].value = len(lighting.lights)
-        program["u_light_vec"].write(vec.tobytes())
-        program["u_light_radiance"].write(radiance.tobytes())
+        _set_lighting(program, "", Lighting() if lighting is None else lighting)
+        if second_lighting is not None:
+            _set_lighting(program, "2", second_lighting)
+        else:
+            program["u_num_lights2"].value = -1
         program["u_specular"].value = float(gm.specular)
         program["u_shininess"].value = max(float(gm.shininess), 1e-3)  # GLSL pow(0, 0) is undefined
         program["u_instance_id"].value = float(instance_id)
@@ -629,6 +651,19 @@ class Renderer:
             gm.texture.use(location=0)
             program["u_texture"].value = 0
         gm.vao.render(instances=count)
+
+
+def _set_lighting(program, suffix: str, lighting: Lighting) -> None:
+    """Upload ``lighting`` to the fragment shader's lights ``u_*`` (suffix "") or ``u_*2`` (suffix "2")."""
+    vec = np.zeros((MAX_LIGHTS, 4), dtype=np.float32)
+    radiance = np.zeros((MAX_LIGHTS, 3), dtype=np.float32)
+    for i, light in enumerate(lighting.lights):
+        vec[i] = (*light.position, 1.0) if light.position is not None else (*light.direction, 0.0)
+        radiance[i] = light.radiance
+    program[f"u_ambient{suffix}"].value = lighting.ambient
+    program[f"u_num_lights{suffix}"].value = len(lighting.lights)
+    program[f"u_light_vec{suffix}"].write(vec.tobytes())
+    program[f"u_light_radiance{suffix}"].write(radiance.tobytes())
 
 
 def render_object_view(

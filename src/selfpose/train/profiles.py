@@ -20,9 +20,10 @@ class SegmentationTraining:
     stages: int = 4
     use_depth: bool = True  # RGB-D input: depth separates objects from the table where colour cannot
     reuse_rotated: bool = False  # each rendered scene also serves, turned by 180°, in the next step (half the rendering)
+    half_resolution_loss: bool = False  # losses on the network's half-resolution grid: no upsampling in training
     checkpoint_every: int = 250
     precision: str = "auto"  # selfpose.train.precision: bfloat16 autocast where the hardware has it
-    prefetch: bool = True  # render the next batches in a worker process while a step trains (same batches, ~20% faster)
+    prefetch: bool = True  # render the next batches in a worker process while a step trains (same batches)
     synthetic: SyntheticConfig = SyntheticConfig()
 
 

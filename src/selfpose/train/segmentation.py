@@ -12,7 +12,7 @@ import torch
 from selfpose.data.synthetic import SceneSample, SyntheticScenes
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
-from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, network_input, segmentation_loss
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, network_input, segmentation_loss
 from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
 from selfpose.train.loop import run_training
 from selfpose.train.precision import channels_last, resolve
@@ -80,8 +80,9 @@ class SceneBatches:
     Only what the next step needs stays in memory.
     """
 
-    def __init__(self, scenes: SyntheticScenes, batch_size: int, use_depth: bool, reuse_rotated: bool):
+    def __init__(self, scenes: SyntheticScenes, batch_size: int, use_depth: bool, reuse_rotated: bool, half_targets: bool = False):
         self.scenes = scenes
+        self.half_targets = half_targets  # targets at the network's half resolution (see halve_targets)
         self.batch_size = int(batch_size)
         self.use_depth = use_depth
         self.reuse_rotated = reuse_rotated
@@ -100,14 +101,20 @@ class SceneBatches:
     def _new(self, i: int) -> dict[str, torch.Tensor]:
         if i not in self.cached:
             samples = [self.scenes.sample(i * self.fresh + b, visibility=False) for b in range(self.fresh)]
-            self.cached[i] = batch_tensors(samples, self.use_depth)
+            batch = batch_tensors(samples, self.use_depth)
+            if self.half_targets:
+                num_classes = len(self.scenes.models)
+                batch["labels"], batch["directions"], batch["centre_depth"] = halve_targets(
+                    batch["labels"], batch["directions"], batch["centre_depth"], num_classes
+                )
+            self.cached[i] = batch
         return self.cached[i]
 
 
 def scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, seed: int, renderer=None) -> SceneBatches:
     """The training batches of ``cfg`` (a picklable factory for :mod:`selfpose.train.prefetch`)."""
     scenes = SyntheticScenes(models, cfg.synthetic, seed=seed, renderer=renderer)
-    return SceneBatches(scenes, cfg.batch_size, cfg.use_depth, cfg.reuse_rotated)
+    return SceneBatches(scenes, cfg.batch_size, cfg.use_depth, cfg.reuse_rotated, cfg.half_resolution_loss)
 
 
 def train_segmentation(
@@ -143,7 +150,7 @@ def train_segmentation(
     weights[0] = BACKGROUND_WEIGHT
 
     def loss(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
+        out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision), full_size=not cfg.half_resolution_loss).items()}
         return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
 
     return run_training(
