@@ -312,7 +312,7 @@ class Renderer:
 
         self._meshes: dict[str, _GpuMesh] = {}
         self._materials: dict[tuple[str, str], _GpuMaterial] = {}
-        self._framebuffers: OrderedDict[tuple[int, int], tuple[object, ...]] = OrderedDict()
+        self._framebuffers: OrderedDict[tuple[int, int, bool], tuple[object, ...]] = OrderedDict()
         with self._ctx:
             self._programs = {
                 textured: self._ctx.program(
@@ -452,7 +452,7 @@ class Renderer:
         with self._ctx:
             for start in range(0, n, per_draw):
                 stop = min(start + per_draw, n)
-                fbo = self._begin(w, tiles * h)
+                fbo = self._begin(w, tiles * h, second_colour=second_lighting is not None)
                 self._draw(model, material, instances[start:stop], lighting, tiles=tiles, instance_id=1, second_lighting=second_lighting)
                 rgb2 = out.rgb2[start:stop] if out.rgb2 is not None else None
                 self._read(fbo, w, (stop - start) * h, out.rgb[start:stop], out.depth[start:stop], out.mask[start:stop], rgb2)
@@ -521,9 +521,13 @@ class Renderer:
         if self._released:
             raise RuntimeError("this Renderer was released; create a new one")
 
-    def _begin(self, width: int, height: int):
-        """Bind (creating once per size) and clear a framebuffer of width × height pixels."""
-        key = (width, height)
+    def _begin(self, width: int, height: int, second_colour: bool = False):
+        """Bind (creating once per size) and clear a framebuffer of width × height pixels.
+
+        ``second_colour`` adds the attachment of a second lighting (left out
+        otherwise: every attachment costs llvmpipe time per pixel).
+        """
+        key = (width, height, second_colour)
         entry = self._framebuffers.get(key)
         if entry is None:
             attachments = (
@@ -531,8 +535,7 @@ class Renderer:
                 self._ctx.texture((width, height), 1, dtype="f4"),  # camera z, metres
                 # instance id as an 8-bit normalized channel: integer attachments are not defined for glClear
                 self._ctx.texture((width, height), 1),
-                self._ctx.texture((width, height), 4),  # sRGB colour under a second lighting
-            )
+            ) + ((self._ctx.texture((width, height), 4),) if second_colour else ())  # sRGB colour, second lighting
             depth = self._ctx.depth_renderbuffer((width, height))
             fbo = self._ctx.framebuffer(color_attachments=list(attachments), depth_attachment=depth)
             entry = (fbo, *attachments, depth)
