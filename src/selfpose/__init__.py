@@ -10,13 +10,14 @@ import os as _os
 
 # PyTorch's OpenMP threads wait for work by spinning, then sleep. How long they
 # spin matters on a laptop's few cores, shared with llvmpipe's and the batch
-# worker's threads. Measured on 2 cores (2026-12-14, training steps of the
-# quick profile): sleeping at once (OMP_WAIT_POLICY=PASSIVE, this package's
-# default until then) made a segmentation network step 1.8× slower (140 vs
-# 77 ms, with 8× more page faults) and training 15–25% slower; a short spin of
-# 10,000 iterations was as fast as spinning forever when alone, and faster
-# than 1,000 or 30,000 with the batch worker beside it. Only a default: an explicit OMP_WAIT_POLICY or
-# GOMP_SPINCOUNT wins, and none of this applies if torch was imported first.
+# worker's threads. Measured on 2 cores (2026-12-14, the quick profile):
+# sleeping at once (OMP_WAIT_POLICY=PASSIVE, this package's default until
+# then) made a segmentation network step 1.8× slower (140 vs 77 ms, with 8×
+# more page faults) and training steps 15–25% slower; a short spin of 10,000
+# iterations was as fast as spinning forever when alone, and faster than
+# 1,000 or 30,000 with the batch worker beside it. Only a default: an explicit
+# OMP_WAIT_POLICY or GOMP_SPINCOUNT wins, and none of this applies if torch
+# was imported before selfpose.
 if "OMP_WAIT_POLICY" not in _os.environ:
     _os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
