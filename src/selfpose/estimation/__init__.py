@@ -1,0 +1,1 @@
+"""Pose estimation: PoseRBPF, SDF fields and refinement, pose evaluation, initialization and tracking."""
