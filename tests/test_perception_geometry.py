@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfpose.geometry import axis_angle
 from selfpose.perception.hough import centre_direction_field, hough_voting
-from selfpose.perception.rotation_grid import RotationGrid, decompose, rot_z, view_rotation
+from selfpose.perception.rotation_grid import RotationGrid, decompose, view_rotation
+from selfpose.rotations import axis_angle, rot_z
 
 
 @pytest.mark.parametrize("step", [10.0, 15.0, 30.0])

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from selfpose.geometry import axis_angle, intrinsics, make_transform
+from selfpose.geometry import intrinsics, make_transform
 from selfpose.objects.model import Material, ObjectModel
 from selfpose.render import Light, Lighting, Renderer, RendererUnavailable, render_object_view
 from selfpose.render import context as render_context
+from selfpose.rotations import axis_angle
 
 # Face-on boxes present their -z face to the camera; the texture shows upright there.
 RED, GREEN, BLUE = (230, 20, 20), (20, 200, 40), (30, 40, 220)

@@ -14,8 +14,9 @@ from selfpose.data.synthetic import SyntheticConfig, SyntheticScenes, textured_m
 from selfpose.evaluate.perception import SegmentationScore
 from selfpose.perception.autoencoder import AutoencoderConfig
 from selfpose.perception.codebook import build_codebook, encode_images, rotate_in_plane
-from selfpose.perception.rotation_grid import RotationGrid, rot_z
+from selfpose.perception.rotation_grid import RotationGrid
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, predict, segmentation_loss
+from selfpose.rotations import rot_z
 from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
 from selfpose.train.checkpoint import CheckpointError
 from selfpose.train.precision import cpu_has_bf16, resolve

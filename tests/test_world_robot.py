@@ -10,9 +10,10 @@ import pytest
 from selfpose.geometry import invert, look_at, make_transform
 from selfpose.interfaces import READY_JOINTS, Robot
 from selfpose.objects.catalog import Catalog
+from selfpose.rotations import rotation_angle
 from selfpose.world import RobotImperfections, WorldConfig, make_world, noiseless
 from selfpose.world.errors import UnreachablePose, WorldError
-from selfpose.world.robot import PandaKinematics, pose_error, rotation_angle
+from selfpose.world.robot import PandaKinematics, pose_error
 from selfpose.world.scene import GRASP_LINK, HAND_LINK
 
 
@@ -75,7 +76,7 @@ def test_hand_eye_bias_makes_the_camera_pose_drift_by_the_configured_amount(bias
     # the error sits in the camera frame: T_true⁻¹ · T_fk is exactly the configured bias
     err = invert(T_true) @ T_fk
     assert np.linalg.norm(err[:3, 3]) == pytest.approx(0.007, abs=1e-6)
-    assert rotation_angle(err[:3, :3]) == pytest.approx(0.012, abs=1e-6)
+    assert rotation_angle(np.eye(3), err[:3, :3]) == pytest.approx(0.012, abs=1e-6)
     # the hand itself is exact: joints carry no noise in this world
     assert np.abs(biased.robot.forward_kinematics(frame="hand") - biased._scene.link_pose(HAND_LINK)).max() < 1e-6
 

@@ -5,6 +5,8 @@ Conventions used throughout selfpose:
 - ``T_a_b`` is a 4×4 homogeneous transform mapping points in frame ``b`` to frame ``a``.
 - Camera frames follow OpenCV: x right, y down, z forward (the viewing direction).
 - Metres and radians everywhere inside the code.
+
+Rotations themselves (axis-angle, quaternions, angles between them) are :mod:`selfpose.rotations`.
 """
 
 from __future__ import annotations
@@ -37,15 +39,6 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
     return points @ T[:3, :3].T + T[:3, 3]
-
-
-def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix (3, 3) of ``angle`` radians about ``axis`` (Rodrigues)."""
-    axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    x, y, z = axis
-    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:

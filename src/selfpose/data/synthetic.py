@@ -20,9 +20,10 @@ import cv2
 import numpy as np
 
 from selfpose.data.backgrounds import random_texture
-from selfpose.geometry import axis_angle, intrinsics, invert, look_at, make_transform
+from selfpose.geometry import intrinsics, invert, look_at, make_transform
 from selfpose.objects.model import Material, ObjectModel
 from selfpose.render.lights import Light, Lighting
+from selfpose.rotations import axis_angle, quaternion_to_matrix
 
 
 def d415_intrinsics(width: int, height: int) -> np.ndarray:
@@ -152,17 +153,14 @@ _FACE_DOWN = [
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random rotation (3, 3) (from a unit quaternion)."""
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """A uniformly random rotation (3, 3): a normalised 4-d normal draw as a quaternion.
+
+    Its draws (four normals, read as w, x, y, z) are kept as they were, so that a
+    generator state gives the rotations that cached data and trained networks saw;
+    :func:`selfpose.rotations.random_rotations` draws differently.
+    """
+    w, x, y, z = rng.normal(size=4)
+    return quaternion_to_matrix([x, y, z, w])
 
 
 class SyntheticScenes:

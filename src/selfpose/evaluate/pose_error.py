@@ -6,12 +6,7 @@ import numpy as np
 
 from selfpose.objects.model import ObjectModel, Symmetry
 from selfpose.objects.symmetry import symmetry_rotations
-
-
-def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Geodesic angle (rad) between two rotations (3, 3)."""
-    c = (np.trace(np.asarray(R_a).T @ np.asarray(R_b)) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+from selfpose.rotations import rotation_angle
 
 
 def rotation_error(R_est: np.ndarray, R_gt: np.ndarray, model: ObjectModel) -> float:
@@ -24,7 +19,7 @@ def rotation_error(R_est: np.ndarray, R_gt: np.ndarray, model: ObjectModel) -> f
     if model.symmetry is Symmetry.AXIAL:
         a, b = np.asarray(R_est)[:, 2], np.asarray(R_gt)[:, 2]
         return float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
-    return min(rotation_angle(R_est, np.asarray(R_gt) @ S) for S in symmetry_rotations(model))
+    return float(rotation_angle(R_est, np.asarray(R_gt) @ symmetry_rotations(model)).min())
 
 
 def add(R_est, t_est, R_gt, t_gt, points: np.ndarray) -> float:

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from selfpose.geometry import intrinsics
+from selfpose.rotations import rotation_between
 
 ROI_MARGIN = 1.2  # RoI side = ROI_MARGIN × object diameter: room for in-plane rotation of the codebook images
 
@@ -33,15 +34,7 @@ def roi_intrinsics(size: int, side_m: float, depth_m: float) -> np.ndarray:
 def ray_rotation(K: np.ndarray, u: float, v: float) -> np.ndarray:
     """R_cam_virt (3, 3): the smallest rotation taking the optical axis to the ray through pixel (u, v)."""
     d = np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([u, v, 1.0]))
-    d /= np.linalg.norm(d)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, d)
-    s, c = np.linalg.norm(axis), float(z @ d)
-    if s < 1e-12:
-        return np.eye(3)
-    k = axis / s
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
+    return rotation_between(np.array([0.0, 0.0, 1.0]), d)
 
 
 def roi_homography(K: np.ndarray, u: float, v: float, depth_m: float, side_m: float, size: int) -> np.ndarray:

@@ -26,14 +26,7 @@ from functools import cached_property
 
 import numpy as np
 
-
-def rot_z(angle: np.ndarray) -> np.ndarray:
-    """Rotations about z, (..., 3, 3), for angles (...) in radians."""
-    angle = np.asarray(angle, dtype=np.float64)
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros(angle.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
-    return R
+from selfpose.rotations import rot_z
 
 
 def view_rotation(elevation: np.ndarray, azimuth: np.ndarray) -> np.ndarray:

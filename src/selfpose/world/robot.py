@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from selfpose.geometry import axis_angle, invert, look_at, make_transform
+from selfpose.geometry import invert, look_at, make_transform
 from selfpose.interfaces import MotionResult, Robot
+from selfpose.rotations import axis_angle, matrix_to_rotvec, rotation_angle, rpy_matrix
 from selfpose.world.config import CameraConfig, RobotConfig, RobotImperfections, WorldConfig
 from selfpose.world.errors import UnreachablePose, WorldError
 from selfpose.world.scene import ARM_JOINTS, FINGER_JOINTS, GRASP_LINK, HAND_LINK, PANDA_URDF, Scene, matrix_to_pose
@@ -38,25 +39,14 @@ from selfpose.world.scene import ARM_JOINTS, FINGER_JOINTS, GRASP_LINK, HAND_LIN
 FRAMES = ("camera", "hand", "grasp")
 
 
-def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
-    """URDF roll-pitch-yaw (radians) → rotation (3, 3): R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, pch, y = rpy
-    return axis_angle((0, 0, 1), y) @ axis_angle((0, 1, 0), pch) @ axis_angle((1, 0, 0), r)
-
-
 def camera_mount(camera: CameraConfig) -> np.ndarray:
     """True ``T_hand_cam`` (4, 4) of the camera on ``panda_hand`` from its config."""
     return make_transform(rpy_matrix(camera.mount_rpy), np.asarray(camera.mount_translation, dtype=np.float64))
 
 
-def rotation_angle(R: np.ndarray) -> float:
-    """Angle (radians) of a rotation matrix (3, 3)."""
-    return float(math.acos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-
-
 def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """(translation metres, rotation radians) between two poses (4, 4)."""
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(rotation_angle(T_a[:3, :3], T_b[:3, :3]))
 
 
 class PandaKinematics:
@@ -429,13 +419,11 @@ class _KinematicModel:
 def _dls_refine(kin: PandaKinematics, frame: str, T_target: np.ndarray, q: np.ndarray, rest: np.ndarray,
                 iterations: int, damping: float = 0.02, null_gain: float = 0.05) -> np.ndarray:
     """Damped-least-squares IK iterations from ``q`` (7,) towards ``T_target``; stays within the joint limits."""
-    from scipy.spatial.transform import Rotation
-
     lo, hi = kin.lower, kin.upper
     for _ in range(iterations):
         T, J = kin.forward_with_jacobian(q, frame)
         e = np.concatenate([T_target[:3, 3] - T[:3, 3],
-                            Rotation.from_matrix(T_target[:3, :3] @ T[:3, :3].T).as_rotvec()])
+                            matrix_to_rotvec(T_target[:3, :3] @ T[:3, :3].T)])
         if np.linalg.norm(e[:3]) < 1e-6 and np.linalg.norm(e[3:]) < 1e-5:
             break
         JJt = J @ J.T + damping**2 * np.eye(6)

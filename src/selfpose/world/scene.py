@@ -21,6 +21,7 @@ import pybullet_data
 
 from selfpose.geometry import make_transform
 from selfpose.objects.model import ObjectModel
+from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix
 from selfpose.world.assets import WorldAssets, floor_texture, wood_texture
 from selfpose.world.config import WorldConfig
 
@@ -33,16 +34,13 @@ GRASP_LINK = 11
 
 def pose_to_matrix(position, quaternion_xyzw) -> np.ndarray:
     """PyBullet (position, quaternion x y z w) → 4×4 transform."""
-    R = np.array(p.getMatrixFromQuaternion(quaternion_xyzw), dtype=np.float64).reshape(3, 3)
-    return make_transform(R, np.asarray(position, dtype=np.float64))
+    return make_transform(quaternion_to_matrix(quaternion_xyzw), np.asarray(position, dtype=np.float64))
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
     """4×4 transform → PyBullet (position, quaternion x y z w)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.asarray(T, dtype=np.float64)
-    return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
+    return T[:3, 3].tolist(), matrix_to_quaternion(T[:3, :3]).tolist()
 
 
 @dataclass

@@ -17,9 +17,10 @@ import numpy as np
 import pybullet as p
 from shapely.geometry import MultiPoint, Polygon, box
 
-from selfpose.geometry import axis_angle, make_transform
+from selfpose.geometry import make_transform
 from selfpose.interfaces import Workspace
 from selfpose.objects.model import ObjectModel
+from selfpose.rotations import axis_angle
 from selfpose.world.config import WorldConfig
 from selfpose.world.errors import UnknownObject, WorkspaceFull, WorldError
 from selfpose.world.scene import Scene
