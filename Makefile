@@ -24,6 +24,7 @@ demo: $(STAMP)
 	$(BIN)/selfpose demo --profile $(PROFILE) --out $(OUT)
 
 test: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -33,8 +33,9 @@ from selfpose.evaluate.pose_error import rotation_error
 from selfpose.objects.catalog import Catalog
 from selfpose.perception.codebook import encode_images
 from selfpose.perception.detector import ObjectDetector
-from selfpose.perception.roi import crop_masked_roi, crop_roi, ray_rotation, roi_side
-from selfpose.train.perception import PerceptionModels, profile_models, train_perception
+from selfpose.perception.models import PerceptionModels
+from selfpose.perception.roi import pose_from_roi
+from selfpose.train.perception import profile_models, train_perception
 from selfpose.train.profiles import get_profile
 
 
@@ -73,15 +74,15 @@ def score_frame(scores: Scores, perception: PerceptionModels, detector: ObjectDe
         model = perception.models[name]
         net = perception.autoencoders[name]
         book = perception.codebooks[name]
+        camera = perception.roi_camera(name)
         z = float(T[2, 3])
-        side, size = roi_side(model.diameter), net.cfg.roi_size
-        label = perception.classes.index(name) + 1
+        label = perception.label(name)
         if perception.masked_rois:
-            rois = [crop_masked_roi(rgb, seg.labels == label, K, u, v, z, side, size), crop_masked_roi(rgb, truth_labels == label, K, u, v, z, side, size)]
+            rois = [camera.crop(rgb, K, u, v, z, mask=seg.labels == label), camera.crop(rgb, K, u, v, z, mask=truth_labels == label)]
         else:
-            rois = [crop_roi(rgb, K, u, v, z, side, size)] * 2
+            rois = [camera.crop(rgb, K, u, v, z)] * 2
         best = book.best(encode_images(net, np.stack(rois)))
-        errors = [rotation_error(ray_rotation(K, u, v) @ book.grid.rotations(b), T[:3, :3], model) for b in best]
+        errors = [rotation_error(pose_from_roi(K, u, v, z, book.grid.rotations(b))[:3, :3], T[:3, :3], model) for b in best]
         scores.rot[name].add(errors[0])
         scores.rot_true_mask.add(errors[1])
 

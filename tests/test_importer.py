@@ -9,13 +9,12 @@ import sys
 import numpy as np
 import pytest
 import trimesh
+from meshes import checker_texture, textured_box
 from PIL import Image
 
 from selfpose.objects.catalog import Catalog, CatalogError
 from selfpose.objects.importer import ImportProblem, import_model
 from selfpose.objects.model import Symmetry
-
-from meshes import checker_texture, textured_box
 
 
 def write_textured_obj(folder, name="box", scale=1.0, texture_name="tex.png"):

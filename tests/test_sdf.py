@@ -7,14 +7,7 @@ import pytest
 import trimesh
 
 from selfpose.estimation import sdf as sdf_module
-from selfpose.estimation.sdf import (
-    SignedDistanceField,
-    build_sdf,
-    cached_sdf,
-    grid_voxel,
-    sdf_path,
-    signed_distance,
-)
+from selfpose.estimation.sdf import SignedDistanceField, build_sdf, cached_sdf, grid_voxel, sdf_path, signed_distance
 from selfpose.objects.model import Material, ObjectModel
 
 VOXEL = 0.004  # m: coarse, so the grids stay small and the tests fast

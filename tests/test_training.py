@@ -13,15 +13,16 @@ from selfpose.data.backgrounds import random_texture
 from selfpose.data.synthetic import SyntheticConfig, SyntheticScenes, textured_model
 from selfpose.evaluate.perception import SegmentationScore
 from selfpose.perception.autoencoder import AutoencoderConfig
-from selfpose.perception.codebook import build_codebook, encode_images, rotate_in_plane
+from selfpose.perception.checkpoint import CheckpointError
+from selfpose.perception.codebook import build_codebook, rotate_in_plane
+from selfpose.perception.models import load_autoencoder, load_segmentation
 from selfpose.perception.rotation_grid import RotationGrid
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, predict, segmentation_loss
 from selfpose.rotations import rot_z
-from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
-from selfpose.train.checkpoint import CheckpointError
+from selfpose.train.autoencoder import train_autoencoder
 from selfpose.train.precision import cpu_has_bf16, resolve
 from selfpose.train.profiles import AutoencoderTraining, SegmentationTraining
-from selfpose.train.segmentation import SceneBatches, batch_tensors, load_segmentation, rotate_batch, train_segmentation
+from selfpose.train.segmentation import SceneBatches, batch_tensors, rotate_batch, train_segmentation
 
 TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
 
@@ -64,6 +65,7 @@ def test_segmentation_training_lowers_the_loss_and_resumes(tmp_path, boxes, rend
     assert (tmp_path / "segmentation_loss.png").stat().st_size > 1000
     net, meta = load_segmentation(ckpt)
     assert meta["classes"] == ["box0", "box1"]
+    assert meta["provenance"] == {"parent": None, "data": {"kind": "synthetic", "seed": 0}}
     assert isinstance(net, SegmentationNet)
 
 
@@ -80,7 +82,9 @@ def test_a_turned_batch_is_the_batch_of_the_scenes_seen_by_a_camera_rolled_180_d
             u, v, z = s.K @ T[:3, 3]
             assert np.allclose((u / z, v / z), (w - 1 - o.center[0], h - 1 - o.center[1]))
             objects.append(replace(o, T_cam_obj=T, center=(u / z, v / z)))
-        turn = lambda a: np.ascontiguousarray(a[::-1, ::-1])  # noqa: E731
+        def turn(a):
+            return np.ascontiguousarray(a[::-1, ::-1])
+
         return replace(s, rgb=turn(s.rgb), depth=turn(s.depth), labels=turn(s.labels), instances=turn(s.instances), objects=objects)
 
     got = rotate_batch(batch_tensors(samples, use_depth=True))
@@ -186,9 +190,8 @@ def test_codebook_in_plane_entries_match_direct_renderings(boxes, renderer):
     assert book.codes.shape == (grid.size, 16)
     np.testing.assert_allclose(np.linalg.norm(book.codes, axis=1), 1.0, atol=1e-5)
     # Rotating a rendered RoI by ψ equals rendering the object turned by Rz(ψ) in the camera.
-    from selfpose.data.roi_views import CLEAN_LIGHTING
     from selfpose.geometry import make_transform
-    from selfpose.perception.roi import roi_intrinsics, roi_side
+    from selfpose.perception.roi import CLEAN_LIGHTING, roi_intrinsics, roi_side
 
     K = roi_intrinsics(64, roi_side(boxes[0].diameter), 0.5)
     R = grid.view_rotations()[7]
@@ -209,7 +212,7 @@ def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_pa
     good = train_segmentation(boxes, cfg, out_dir=tmp_path / "a", progress=False, renderer=renderer)
     bad = tmp_path / "corrupt.pt"
     bad.write_bytes(good.read_bytes()[:100])
-    with pytest.raises(CheckpointError, match="corrupt.pt"):
+    with pytest.raises(CheckpointError, match=r"corrupt\.pt"):
         load_segmentation(bad)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_segmentation(tmp_path / "missing.pt")
@@ -218,7 +221,7 @@ def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_pa
     with pytest.raises(CheckpointError, match=r"segmentation\.pt.*classes"):
         load_segmentation(good, expect_meta={"classes": ["box0", "something_else"]})
     # Resuming into a run with other settings refuses instead of silently restarting.
-    with pytest.raises(CheckpointError, match="segmentation.pt"):
+    with pytest.raises(CheckpointError, match=r"segmentation\.pt"):
         train_segmentation(boxes, replace(cfg, width=16), out_dir=tmp_path / "a", progress=False, renderer=renderer)
 
 
@@ -238,5 +241,7 @@ def test_a_narrower_decoder_keeps_the_encoder_and_the_output_shape():
     recon, code = narrow(x)
     assert recon.shape == x.shape and code.shape == (2, 16)
     assert [p.shape for p in narrow.encoder.parameters()] == [p.shape for p in full.encoder.parameters()]
-    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    def count(m):
+        return sum(p.numel() for p in m.parameters())
+
     assert count(narrow.decoder) < count(full.decoder) / 3

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 CacheOption = Annotated[
-    Optional[Path],
+    Path | None,
     typer.Option("--cache", help="Cache directory (default: $SELFPOSE_CACHE or ~/.cache/selfpose)."),
 ]
 
@@ -21,8 +21,8 @@ class UserError(Exception):
 def user_error_types() -> tuple[type[BaseException], ...]:
     from selfpose.objects.catalog import CatalogError
     from selfpose.objects.importer import ImportProblem
+    from selfpose.perception.checkpoint import CheckpointError
     from selfpose.render.context import RendererUnavailable
-    from selfpose.train.checkpoint import CheckpointError
     from selfpose.world.errors import WorldError
 
     return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -67,11 +67,11 @@ def show(
 @app.command("add")
 def add(
     path: Annotated[Path, typer.Argument(help="Mesh file (OBJ/PLY/GLB), YCB object folder, or BOP models/ folder.")],
-    name: Annotated[Optional[str], typer.Option("--name", help="Catalog name (default: from the path).")] = None,
-    obj_id: Annotated[Optional[int], typer.Option("--obj-id", help="Object id inside a BOP models/ folder.")] = None,
-    scale: Annotated[Optional[float], typer.Option("--scale", help="Multiply file units by this to get metres.")] = None,
-    symmetry: Annotated[Optional[str], typer.Option("--symmetry", help="none, axial or discrete.")] = None,
-    mass: Annotated[Optional[float], typer.Option("--mass", help="Mass in kg (default: estimated from volume).")] = None,
+    name: Annotated[str | None, typer.Option("--name", help="Catalog name (default: from the path).")] = None,
+    obj_id: Annotated[int | None, typer.Option("--obj-id", help="Object id inside a BOP models/ folder.")] = None,
+    scale: Annotated[float | None, typer.Option("--scale", help="Multiply file units by this to get metres.")] = None,
+    symmetry: Annotated[str | None, typer.Option("--symmetry", help="none, axial or discrete.")] = None,
+    mass: Annotated[float | None, typer.Option("--mass", help="Mass in kg (default: estimated from volume).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an object of the same name.")] = False,
     train: Annotated[bool, typer.Option("--train/--no-train", help="Also train its auto-encoder and build its codebook.")] = True,
     profile: Annotated[str, typer.Option("--profile", help="Training profile for --train: quick or paper.")] = "quick",
@@ -98,8 +98,9 @@ def add(
     typer.echo(f"added {m.name}: {len(m.faces)} triangles, {size} mm, {m.mass:.3f} kg, symmetry {m.symmetry.value} → {entry}")
     if train:
         from selfpose.perception.codebook import cached_codebook
+        from selfpose.perception.models import load_autoencoder
         from selfpose.perception.rotation_grid import RotationGrid
-        from selfpose.train.autoencoder import load_autoencoder, train_autoencoder
+        from selfpose.train.autoencoder import train_autoencoder
         from selfpose.train.profiles import get_profile
 
         try:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -12,9 +12,9 @@ app = typer.Typer(help="Train the perception networks on synthetic data.", no_ar
 codebook_app = typer.Typer(help="Codebooks of auto-encoder codes over the rotation grid.", no_args_is_help=True)
 
 ProfileOption = Annotated[str, typer.Option("--profile", help="quick (minutes on a laptop CPU) or paper (full sizes).")]
-StepsOption = Annotated[Optional[int], typer.Option("--steps", help="Override the profile's number of training steps.")]
+StepsOption = Annotated[int | None, typer.Option("--steps", help="Override the profile's number of training steps.")]
 FreshOption = Annotated[bool, typer.Option("--fresh", help="Start from scratch instead of resuming a checkpoint.")]
-PrecisionOption = Annotated[Optional[str], typer.Option("--precision", help="auto (bfloat16 where the hardware has it), fp32 or bf16; default: the profile's.")]
+PrecisionOption = Annotated[str | None, typer.Option("--precision", help="auto (bfloat16 where the hardware has it), fp32 or bf16; default: the profile's.")]
 
 
 def _profile(name: str, objects: list[str] | None):
@@ -45,7 +45,7 @@ def _overridden(cfg, steps: int | None, precision: str | None):
 @app.command("segmentation")
 def segmentation(
     profile: ProfileOption = "quick",
-    objects: Annotated[Optional[list[str]], typer.Option("--object", help="Objects to learn (repeatable; default: the profile's).")] = None,
+    objects: Annotated[list[str] | None, typer.Option("--object", help="Objects to learn (repeatable; default: the profile's).")] = None,
     steps: StepsOption = None,
     precision: PrecisionOption = None,
     fresh: FreshOption = False,
@@ -65,7 +65,7 @@ def segmentation(
 
 @app.command("autoencoder")
 def autoencoder(
-    objects: Annotated[Optional[list[str]], typer.Argument(help="Objects (default: the profile's).")] = None,
+    objects: Annotated[list[str] | None, typer.Argument(help="Objects (default: the profile's).")] = None,
     profile: ProfileOption = "quick",
     steps: StepsOption = None,
     precision: PrecisionOption = None,
@@ -86,15 +86,16 @@ def autoencoder(
 
 @codebook_app.command("build")
 def build(
-    objects: Annotated[Optional[list[str]], typer.Argument(help="Objects (default: the profile's).")] = None,
+    objects: Annotated[list[str] | None, typer.Argument(help="Objects (default: the profile's).")] = None,
     profile: ProfileOption = "quick",
     cache: CacheOption = None,
 ) -> None:
     """Build (or find in the cache) the codebook of each object's trained auto-encoder."""
     from selfpose.objects.catalog import Catalog
     from selfpose.perception.codebook import cached_codebook, codebook_path
+    from selfpose.perception.models import load_autoencoder
     from selfpose.perception.rotation_grid import RotationGrid
-    from selfpose.train.autoencoder import autoencoder_meta, load_autoencoder
+    from selfpose.train.autoencoder import autoencoder_meta
     from selfpose.train.perception import autoencoder_checkpoint, profile_models
 
     prof = _profile(profile, objects)

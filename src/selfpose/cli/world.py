@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -15,7 +15,7 @@ OutOption = Annotated[Path, typer.Option("--out", help="Output folder (created).
 ObjectsOption = Annotated[int, typer.Option("--objects", help="Number of random catalog objects to put out.")]
 SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the world and of the object layout.")]
 NamesOption = Annotated[
-    Optional[list[str]],
+    list[str] | None,
     typer.Option("--name", help="Put out this object (repeatable); overrides --objects."),
 ]
 WidthOption = Annotated[int, typer.Option("--width", help="Image width in pixels (4:3; 640, 320 or 160).")]

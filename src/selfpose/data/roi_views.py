@@ -1,7 +1,8 @@
 """Training pairs for an object's auto-encoder: an augmented RoI and the clean rendering it must reconstruct.
 
-Both are rendered on the optical axis at ``render_depth`` through the RoI
-camera of :mod:`selfpose.perception.roi`, so the clean target is exactly what
+Both are rendered on the optical axis at ``render_depth`` through the
+:class:`~selfpose.perception.roi.RoiCamera` the codebook and the particle
+filter use, so the clean target is exactly what
 the codebook holds for that rotation. The input then gets what real RoIs have:
 random lights, shifts and scale jitter (an imperfect particle), occlusion,
 truncation by the image border, colour jitter, blur and noise.
@@ -36,12 +37,9 @@ import numpy as np
 
 from selfpose.data.backgrounds import random_texture
 from selfpose.data.synthetic import random_rotation
-from selfpose.geometry import make_transform
 from selfpose.objects.model import ObjectModel
-from selfpose.perception.roi import roi_intrinsics, roi_side
+from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera
 from selfpose.render.lights import Light, Lighting
-
-CLEAN_LIGHTING = Lighting()  # the renderer's default: headlight plus ambient
 
 
 @dataclass(frozen=True)
@@ -85,8 +83,9 @@ class RoiViews:
         self.model = model
         self.size = int(roi_size)
         self.render_depth = float(render_depth)
-        self.side = roi_side(model.diameter)
-        self.K = roi_intrinsics(self.size, self.side, self.render_depth)
+        self.camera = RoiCamera.for_object(model.diameter, self.size, self.render_depth)
+        self.side = self.camera.side_m
+        self.K = self.camera.K
         self.seed = int(seed)
         self.aug = augmentation
         self.reuse_renders = bool(reuse_renders)
@@ -97,7 +96,7 @@ class RoiViews:
 
     def poses(self, rotations: np.ndarray) -> np.ndarray:
         """T_cam_obj (N, 4, 4) on the optical axis at the render depth."""
-        return make_transform(rotations, np.tile([0.0, 0.0, self.render_depth], (len(rotations), 1)))
+        return self.camera.on_axis(rotations)
 
     def clean(self, rotations: np.ndarray) -> np.ndarray:
         """Clean target renderings (N, S, S, 3) uint8 on black."""

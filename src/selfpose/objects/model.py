@@ -70,7 +70,7 @@ class Material:
                 raise ValueError(f"vertex_colors must be (V, 3) uint8, got shape {vc.shape}")
             object.__setattr__(self, "vertex_colors", vc)
 
-    def digest(self, h: "hashlib._Hash") -> None:
+    def digest(self, h: hashlib._Hash) -> None:
         """Feed everything that defines this material into a hash."""
         for name in ("texture", "vertex_colors"):
             arr = getattr(self, name)

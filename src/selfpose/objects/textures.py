@@ -226,7 +226,7 @@ def uniform_texture(color: Color, size: int = 64) -> np.ndarray:
 def paint_faces(canvas: Canvas, layout: dict[str, UVRect], painters: dict[str, Callable[[Canvas, UVRect], None]],
                 background: Color) -> None:
     """Fill every box face with ``background`` (with bleed), then run its painter if it has one."""
-    for name, rect in layout.items():
+    for rect in layout.values():
         canvas.fill(rect, background, bleed=3)
     for name, rect in layout.items():
         if name in painters:
@@ -406,7 +406,7 @@ def gelatin_box(layout: dict[str, UVRect], size: int, name: str) -> np.ndarray:
         c.text(r, "JIGGLO", red, (0.1, 0.8, 0.9, 0.94), bold=0.06)
         c.text(r, "GELATIN", WHITE, (0.05, 0.6, 0.95, 0.74), bold=0.05)
         c.text(r, "STRAWBERRY", pink, (0.1, 0.5, 0.9, 0.58), bold=0.03)
-        for k, (x, y) in enumerate([(0.3, 0.28), (0.55, 0.22), (0.72, 0.33)]):
+        for x, y in [(0.3, 0.28), (0.55, 0.22), (0.72, 0.33)]:
             c.ellipse(r, x, y, 0.12, 0.1, (180, 10, 30), outline=(120, 0, 20), width=2)
             c.polygon(r, [(x - 0.06, y + 0.08), (x, y + 0.14), (x + 0.06, y + 0.08)], green)
         c.rect(r, 0, 0, 1, 0.06, WHITE)

@@ -526,7 +526,8 @@ def _scissors(spec: YcbSpec) -> _Look:
 
 def _extra_large_clamp(spec: YcbSpec) -> _Look:
     from shapely import affinity
-    from shapely.geometry import LineString, Point, box as sbox
+    from shapely.geometry import LineString, Point
+    from shapely.geometry import box as sbox
     from shapely.ops import unary_union
 
     mm = 0.001

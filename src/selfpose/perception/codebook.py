@@ -26,6 +26,7 @@ import torch
 from selfpose.cache import atomic_write_bytes, resolve_cache_dir
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder
+from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera, roi_tensor
 from selfpose.perception.rotation_grid import RotationGrid
 
 
@@ -75,8 +76,7 @@ def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -
     net.eval()
     out = []
     for i in range(0, len(images), batch_size):
-        x = torch.from_numpy(np.ascontiguousarray(images[i : i + batch_size])).permute(0, 3, 1, 2).float().div(255.0)
-        out.append(net.encode(x).numpy())
+        out.append(net.encode(roi_tensor(images[i : i + batch_size])).numpy())
     return np.concatenate(out) if out else np.zeros((0, net.cfg.code_dim), np.float32)
 
 
@@ -92,19 +92,15 @@ def build_codebook(
     """Render every viewpoint of ``grid``, rotate in-plane, encode: the object's codebook."""
     from tqdm import tqdm
 
-    from selfpose.data.roi_views import CLEAN_LIGHTING
-    from selfpose.geometry import make_transform
-    from selfpose.perception.roi import roi_intrinsics, roi_side
     from selfpose.render.renderer import Renderer
 
     size = net.cfg.roi_size
-    K = roi_intrinsics(size, roi_side(model.diameter), render_depth)
-    views = grid.view_rotations()
-    poses = make_transform(views, np.tile([0.0, 0.0, render_depth], (len(views), 1)))
+    camera = RoiCamera.for_object(model.diameter, size, render_depth)
+    poses = camera.on_axis(grid.view_rotations())
     own = renderer is None
     renderer = renderer or Renderer()
     try:
-        images = renderer.render_batch(model, K, size, poses, CLEAN_LIGHTING).rgb
+        images = renderer.render_batch(model, camera.K, size, poses, CLEAN_LIGHTING).rgb
     finally:
         if own:
             renderer.release()

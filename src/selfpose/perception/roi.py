@@ -10,12 +10,16 @@ codebook renders. The rotation seen in the RoI is ``R_virt_obj = R_cam_virtᵀ �
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
-from selfpose.geometry import intrinsics
+from selfpose.geometry import intrinsics, make_transform
+from selfpose.render.lights import Lighting
 from selfpose.rotations import rotation_between
 
+CLEAN_LIGHTING = Lighting()  # the renderer's default, headlight plus ambient: codebook views and auto-encoder targets
 ROI_MARGIN = 1.2  # RoI side = ROI_MARGIN × object diameter: room for in-plane rotation of the codebook images
 
 
@@ -90,3 +94,91 @@ def crop_masked_roi(
     inside = crop_roi(mask.astype(np.uint8), K, u, v, depth_m, side_m, size, nearest=True) > 0
     roi[~inside] = 0
     return roi
+
+
+def ray_distance(K: np.ndarray, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Distance (...) in metres from the camera centre to the point at pixel (u, v) and camera-frame depth z.
+
+    The RoI camera looks along that ray, so this (not z) is the depth the RoI is cut at:
+    off the optical axis it is larger than z by 1/cos of the ray's angle.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    x = (np.asarray(u, dtype=np.float64) - K[0, 2]) / K[0, 0]
+    y = (np.asarray(v, dtype=np.float64) - K[1, 2]) / K[1, 1]
+    return np.asarray(z, dtype=np.float64) * np.sqrt(x * x + y * y + 1.0)
+
+
+def camera_rotation(K: np.ndarray, u: float, v: float, R_roi_obj: np.ndarray) -> np.ndarray:
+    """``R_cam_obj`` (..., 3, 3) of an object seen in the RoI at (u, v) with rotation ``R_roi_obj`` (..., 3, 3)."""
+    return ray_rotation(K, u, v) @ np.asarray(R_roi_obj, dtype=np.float64)
+
+
+def roi_rotation(K: np.ndarray, u: float, v: float, R_cam_obj: np.ndarray) -> np.ndarray:
+    """``R_roi_obj`` (..., 3, 3): how an object at (u, v) with ``R_cam_obj`` appears in its RoI (inverse of :func:`camera_rotation`)."""
+    return ray_rotation(K, u, v).T @ np.asarray(R_cam_obj, dtype=np.float64)
+
+
+def pose_from_roi(K: np.ndarray, u: float, v: float, z: float, R_roi_obj: np.ndarray) -> np.ndarray:
+    """``T_cam_obj`` (4, 4), metres: the object centred at pixel (u, v), camera-frame depth ``z``, RoI rotation ``R_roi_obj``.
+
+    This is "pose from a RoI code": with ``R_roi_obj = codebook.grid.rotations(best)``
+    it turns a codebook match at a particle (u, v, z) into a 6D pose.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    t = z * np.linalg.solve(K, np.array([u, v, 1.0]))
+    return make_transform(camera_rotation(K, u, v, R_roi_obj), t)
+
+
+def roi_tensor(images: np.ndarray):
+    """Auto-encoder input (N, 3, S, S) float32 tensor in [0, 1] from uint8 RoIs (N, S, S, 3)."""
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div(255.0)
+
+
+@dataclass(frozen=True)
+class RoiCamera:
+    """The one definition of an object's RoI camera, shared by training views, codebooks and the particle filter.
+
+    ``size`` pixels square, ``side_m`` metres across at ``render_depth`` metres
+    (the object rendered on the optical axis at that distance, under
+    :data:`CLEAN_LIGHTING`, is what the codebook holds). A drift between the
+    camera the auto-encoder was trained with and the one the filter cuts RoIs
+    with would silently break matching, hence one class.
+    """
+
+    size: int
+    side_m: float
+    render_depth: float
+
+    @classmethod
+    def for_object(cls, diameter_m: float, size: int, render_depth: float) -> RoiCamera:
+        return cls(int(size), roi_side(diameter_m), float(render_depth))
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsics (3, 3) of RoI images rendered at the render depth."""
+        return roi_intrinsics(self.size, self.side_m, self.render_depth)
+
+    def on_axis(self, R_roi_obj: np.ndarray) -> np.ndarray:
+        """``T_roi_obj`` (N, 4, 4): rotations (N, 3, 3) placed on the optical axis at the render depth."""
+        R = np.asarray(R_roi_obj, dtype=np.float64)
+        return make_transform(R, np.tile([0.0, 0.0, self.render_depth], (len(R), 1)))
+
+    def crop(self, image: np.ndarray, K: np.ndarray, u: float, v: float, z: float, mask: np.ndarray | None = None, nearest: bool = False) -> np.ndarray:
+        """The RoI (S, S[, C]) of an object centred at pixel (u, v) with camera-frame depth ``z`` metres.
+
+        With ``mask`` (H, W) bool, pixels outside it are 0 (the masked input the auto-encoders take).
+        """
+        dist = float(ray_distance(K, u, v, z))
+        if mask is None:
+            return crop_roi(image, K, u, v, dist, self.side_m, self.size, nearest=nearest)
+        return crop_masked_roi(image, mask, K, u, v, dist, self.side_m, self.size)
+
+    def crop_many(self, image: np.ndarray, K: np.ndarray, uvz: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """RoIs (N, S, S, C) for N particles ``uvz`` (N, 3) = (u px, v px, z m), masked where ``mask`` is given."""
+        uvz = np.asarray(uvz, dtype=np.float64).reshape(-1, 3)
+        out = np.empty((len(uvz), self.size, self.size) + image.shape[2:], image.dtype)
+        for i, (u, v, z) in enumerate(uvz):
+            out[i] = self.crop(image, K, u, v, z, mask=mask)
+        return out

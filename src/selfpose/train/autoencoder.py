@@ -11,14 +11,15 @@ import torch
 
 from selfpose.data.roi_views import RoiViews
 from selfpose.objects.model import ObjectModel
-from selfpose.perception.autoencoder import Autoencoder, AutoencoderConfig, bootstrapped_l2
-from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
-from selfpose.train.loop import run_training
+from selfpose.perception.autoencoder import Autoencoder, bootstrapped_l2
+from selfpose.perception.models import AUTOENCODER_KIND
+from selfpose.perception.roi import roi_tensor
+from selfpose.train.loop import run_training, synthetic_provenance
 from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining
 from selfpose.train.store import network_dir
 
-KIND = "autoencoder"
+KIND = AUTOENCODER_KIND
 
 
 def autoencoder_meta(model: ObjectModel, cfg: AutoencoderTraining, seed: int) -> dict:
@@ -30,10 +31,6 @@ def autoencoder_meta(model: ObjectModel, cfg: AutoencoderTraining, seed: int) ->
         "training": {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "net", "steps", "prefetch")},
         "seed": seed,
     }
-
-
-def _tensor(images: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(images).permute(0, 3, 1, 2).float().div(255.0)
 
 
 def roi_batches(model: ObjectModel, cfg: AutoencoderTraining, seed: int, renderer=None):
@@ -63,8 +60,8 @@ def train_autoencoder(
 
     def loss(batch: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, torch.Tensor]:
         inputs, target, _ = batch
-        recon, _ = net(channels_last(_tensor(inputs), precision))
-        return {"reconstruction": bootstrapped_l2(recon.float(), _tensor(target))}
+        recon, _ = net(channels_last(roi_tensor(inputs), precision))
+        return {"reconstruction": bootstrapped_l2(recon.float(), roi_tensor(target))}
 
     return run_training(
         kind=KIND,
@@ -82,16 +79,5 @@ def train_autoencoder(
         precision=precision,
         renderer=renderer,
         prefetch=cfg.prefetch,
+        provenance=synthetic_provenance(seed),
     )
-
-
-def load_autoencoder(path: str | Path, expect_meta: dict | None = None) -> tuple[Autoencoder, dict]:
-    """The trained auto-encoder in eval mode and its metadata; CheckpointError names the file on mismatch."""
-    ckpt = load_checkpoint(path, KIND, expect_meta=expect_meta)
-    try:
-        net = Autoencoder(AutoencoderConfig(**ckpt.meta["net"]))
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path} has no usable network settings ({e})") from e
-    load_state(net, ckpt, path)
-    net.eval()
-    return net, ckpt.meta

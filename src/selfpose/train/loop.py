@@ -15,10 +15,16 @@ from typing import Any
 
 import torch
 
-from selfpose.train.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
+from selfpose.perception.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
 from selfpose.train.log import TrainingLog
 from selfpose.train.precision import autocast
 from selfpose.train.prefetch import Prefetcher, SourceFactory
+
+
+def synthetic_provenance(seed: int) -> dict:
+    """Provenance of a network trained from scratch on the synthetic data of ``seed``."""
+    return {"parent": None, "data": {"kind": "synthetic", "seed": int(seed)}}
+
 
 LossFunction = Callable[[Any], dict[str, torch.Tensor]]
 """Given one batch, compute its losses; the first entry is the one minimised."""
@@ -41,6 +47,7 @@ def run_training(
     precision: str = "fp32",
     renderer=None,
     prefetch: bool = False,
+    provenance: dict | None = None,
 ) -> Path:
     """Train ``net`` to ``steps`` steps with Adam; returns ``ckpt_path``.
 
@@ -50,7 +57,8 @@ def run_training(
     trains (same batches, less idle CPU). ``loss`` turns a batch into losses.
     ``precision`` is a resolved :mod:`selfpose.train.precision` (``"bf16"`` runs
     each step under autocast with the network in channels-last order; losses
-    come back in float32). The loss log is ``<kind>_log.jsonl`` and the curves
+    come back in float32). ``provenance`` (parent weights, data) is recorded in
+    the checkpoint (:mod:`selfpose.perception.checkpoint`). The loss log is ``<kind>_log.jsonl`` and the curves
     ``<kind>_loss.png`` beside the checkpoint.
     """
     from tqdm import tqdm
@@ -69,7 +77,7 @@ def run_training(
     source = Prefetcher(batches, start=step) if prefetch else batches(renderer)
 
     def save() -> None:
-        save_checkpoint(ckpt_path, Checkpoint(kind, meta, net.state_dict(), opt.state_dict(), step))
+        save_checkpoint(ckpt_path, Checkpoint(kind, meta, net.state_dict(), opt.state_dict(), step, provenance or {}))
 
     if precision == "bf16":
         net.to(memory_format=torch.channels_last)

@@ -1,40 +1,25 @@
-"""Train (or reuse from the cache) everything perception needs for a profile, and load it back.
+"""Train (or reuse from the cache) everything perception needs for a profile, and find it again.
 
 ``train_perception`` runs the three steps in order: the segmentation network of
 the profile's objects, one auto-encoder per object, one codebook per object.
 Each step is cached by what it was built from, so a second call returns at
-once and an interrupted call resumes.
+once and an interrupted call resumes. ``load_perception`` finds a profile's
+checkpoint files and loads them with :func:`selfpose.perception.models.load_models`
+(the pipeline's side, which knows nothing of profiles).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 from selfpose.objects.catalog import Catalog
 from selfpose.objects.model import ObjectModel
-from selfpose.perception.autoencoder import Autoencoder
-from selfpose.perception.codebook import Codebook, cached_codebook
-from selfpose.perception.rotation_grid import RotationGrid
-from selfpose.perception.segmentation import SegmentationNet
-from selfpose.train.autoencoder import autoencoder_meta, load_autoencoder, train_autoencoder
+from selfpose.perception.models import PerceptionModels, load_models
+from selfpose.train.autoencoder import autoencoder_meta, train_autoencoder
 from selfpose.train.profiles import Profile
-from selfpose.train.segmentation import load_segmentation, segmentation_meta, train_segmentation
+from selfpose.train.segmentation import segmentation_meta, train_segmentation
 from selfpose.train.store import network_dir
-
-
-@dataclass
-class PerceptionModels:
-    """The trained networks of one profile: what pose initialization and tracking use."""
-
-    classes: list[str]
-    models: dict[str, ObjectModel]
-    segmentation: SegmentationNet
-    autoencoders: dict[str, Autoencoder]
-    codebooks: dict[str, Codebook]
-    image_size: tuple[int, int]  # (W, H) the segmentation network was trained at
-    render_depth: float
-    masked_rois: bool = True  # the auto-encoders take RoIs masked by the object's segmentation
 
 
 def profile_models(profile: Profile, catalog: Catalog, objects: list[str] | None = None) -> list[ObjectModel]:
@@ -72,24 +57,16 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
 def load_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = False, renderer=None) -> PerceptionModels:
     """Load the profile's trained networks (building missing codebooks); CheckpointError if one is missing."""
     models = profile_models(profile, catalog)
-    seg_path = segmentation_checkpoint(profile, models, cache_dir)
-    seg, _ = load_segmentation(seg_path, expect_meta=segmentation_meta(models, profile.segmentation, profile.seed))
-    grid = RotationGrid(profile.codebook.step_deg)
-    aes, books = {}, {}
-    for model in models:
-        path = autoencoder_checkpoint(profile, model, cache_dir)
-        aes[model.name], _ = load_autoencoder(path, expect_meta=autoencoder_meta(model, profile.autoencoder, profile.seed))
-        books[model.name] = cached_codebook(model, aes[model.name], grid, profile.autoencoder.render_depth, cache_dir=cache_dir, renderer=renderer, progress=progress)
-    syn = profile.segmentation.synthetic
-    return PerceptionModels(
-        classes=[m.name for m in models],
-        models={m.name: m for m in models},
-        segmentation=seg,
-        autoencoders=aes,
-        codebooks=books,
-        image_size=(syn.width, syn.height),
-        render_depth=profile.autoencoder.render_depth,
-        masked_rois=profile.autoencoder.augmentation.masked,
+    return load_models(
+        segmentation_checkpoint(profile, models, cache_dir),
+        {m.name: autoencoder_checkpoint(profile, m, cache_dir) for m in models},
+        {m.name: m for m in models},
+        codebook_step_deg=profile.codebook.step_deg,
+        expect_segmentation=segmentation_meta(models, profile.segmentation, profile.seed),
+        expect_autoencoders={m.name: autoencoder_meta(m, profile.autoencoder, profile.seed) for m in models},
+        cache_dir=cache_dir,
+        renderer=renderer,
+        progress=progress,
     )
 
 

@@ -153,7 +153,7 @@ class Prefetcher:
     def __del__(self) -> None:
         try:
             self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
+        except Exception:
             pass
 
 
@@ -168,7 +168,7 @@ def serve() -> None:
     try:
         sys.path[:] = _receive(inp)["sys_path"]
         job = _receive(inp)
-    except BaseException:  # noqa: BLE001 - everything goes back to the training process
+    except BaseException:
         _send(out, ("error", traceback.format_exc()))
         return
     threading.Thread(target=_exit_on_eof, args=(inp,), daemon=True).start()
@@ -185,7 +185,7 @@ def serve() -> None:
             while True:
                 ready.put(("batch", to_numpy(source(i))))
                 i += 1
-    except BaseException:  # noqa: BLE001
+    except BaseException:
         ready.put(("error", traceback.format_exc()))
         writer.join()
 

@@ -12,14 +12,14 @@ import torch
 from selfpose.data.synthetic import SceneSample, SyntheticScenes
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
+from selfpose.perception.models import SEGMENTATION_KIND
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, network_input, segmentation_loss
-from selfpose.train.checkpoint import CheckpointError, load_checkpoint, load_state
-from selfpose.train.loop import run_training
+from selfpose.train.loop import run_training, synthetic_provenance
 from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import SegmentationTraining
 from selfpose.train.store import network_dir
 
-KIND = "segmentation"
+KIND = SEGMENTATION_KIND
 BACKGROUND_WEIGHT = 0.5  # background is most pixels; halve its weight in the cross-entropy
 
 
@@ -169,17 +169,5 @@ def train_segmentation(
         precision=precision,
         renderer=renderer,
         prefetch=cfg.prefetch,
+        provenance=synthetic_provenance(seed),
     )
-
-
-def load_segmentation(path: str | Path, expect_meta: dict | None = None) -> tuple[SegmentationNet, dict]:
-    """The trained network in eval mode and its metadata; CheckpointError names the file on any mismatch."""
-    ckpt = load_checkpoint(path, KIND, expect_meta=expect_meta)
-    try:
-        net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
-    except (KeyError, TypeError) as e:
-        raise CheckpointError(f"checkpoint {path} has no usable network settings ({e})") from e
-    load_state(net, ckpt, path)
-    net.eval()
-    return net, ckpt.meta
-

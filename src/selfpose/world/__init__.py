@@ -13,25 +13,28 @@ the errors or the config stays cheap.
 
 from __future__ import annotations
 
-from selfpose.world.config import (
-    CameraConfig,
-    LightConfig,
-    PhysicsConfig,
-    RobotConfig,
-    RobotImperfections,
-    SensorConfig,
-    TableConfig,
-    WorkspaceConfig,
-    WorldConfig,
-    noiseless,
-)
+from selfpose.world.config import CameraConfig, LightConfig, PhysicsConfig, RobotConfig, RobotImperfections, SensorConfig, TableConfig, WorkspaceConfig, WorldConfig, noiseless
 from selfpose.world.errors import UnknownObject, UnreachablePose, WorkspaceFull, WorldError
 
 __all__ = [
-    "CameraConfig", "LightConfig", "PhysicsConfig", "RobotConfig", "RobotImperfections", "SensorConfig",
-    "TableConfig", "WorkspaceConfig", "WorldConfig", "noiseless",
-    "WorldError", "UnknownObject", "UnreachablePose", "WorkspaceFull",
-    "make_world", "SimWorld", "snapshot", "run_tour",
+    "CameraConfig",
+    "LightConfig",
+    "PhysicsConfig",
+    "RobotConfig",
+    "RobotImperfections",
+    "SensorConfig",
+    "SimWorld",
+    "TableConfig",
+    "UnknownObject",
+    "UnreachablePose",
+    "WorkspaceConfig",
+    "WorkspaceFull",
+    "WorldConfig",
+    "WorldError",
+    "make_world",
+    "noiseless",
+    "run_tour",
+    "snapshot",
 ]
 
 

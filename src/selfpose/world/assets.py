@@ -141,7 +141,7 @@ def _material_texture(model: ObjectModel, material: Material):
     return bake_vertex_colors(model.vertices, model.faces, model.normals, material.vertex_colors)
 
 
-def collision_geometry(model: ObjectModel) -> tuple[str, "object", np.ndarray]:
+def collision_geometry(model: ObjectModel) -> tuple[str, object, np.ndarray]:
     """Decide how ``model`` collides: (kind, merged trimesh, centre of mass (3,) metres)."""
     import trimesh
 

@@ -312,7 +312,7 @@ class WorldConfig:
     seed: int = 0
     oracle_history: int = 128
 
-    def with_resolution(self, width: int, height: int) -> "WorldConfig":
+    def with_resolution(self, width: int, height: int) -> WorldConfig:
         return dataclasses.replace(self, camera=dataclasses.replace(self.camera, width=width, height=height))
 
     def rng(self, stream: str) -> np.random.Generator:
@@ -324,7 +324,7 @@ class WorldConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "WorldConfig":
+    def from_dict(cls, data: dict[str, Any]) -> WorldConfig:
         """Build a config from nested dicts (e.g. YAML); missing keys keep their defaults."""
         return _from_dict(cls, data)
 

@@ -46,7 +46,7 @@ class SimWorld:
         self._scene.close()
         self.robot._model.close()
 
-    def __enter__(self) -> "SimWorld":
+    def __enter__(self) -> SimWorld:
         return self
 
     def __exit__(self, *exc) -> None:

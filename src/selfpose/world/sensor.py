@@ -15,7 +15,6 @@ import numpy as np
 from selfpose.geometry import backproject
 from selfpose.world.config import SensorConfig
 
-
 # -- geometry from depth -------------------------------------------------------------------
 
 def surface_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -3,19 +3,24 @@
 A checkpoint file holds one dict::
 
     {"format": 1, "kind": "segmentation", "meta": {...}, "model": state_dict,
-     "optimizer": state_dict | None, "step": int}
+     "optimizer": state_dict | None, "step": int, "provenance": {...}}
 
 ``meta`` records what the network was built from (architecture settings, class
 names, model hashes), so a checkpoint that does not fit the network it is
 loaded into is refused with a message naming the file, never silently
-replaced by a random model.
+replaced by a random model. ``provenance`` records where the weights came
+from: the parent weights they continued from (``None`` when trained from
+scratch) and the data they were trained on (synthetic scenes of a seed, or a
+collected dataset and its hash), so that a fine-tuned network can be told
+apart from its parent and traced back to it. Provenance is a record, not part
+of the cache key; checkpoints written before it existed load with an empty one.
 """
 
 from __future__ import annotations
 
 import io
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +42,7 @@ class Checkpoint:
     model: dict[str, torch.Tensor]
     optimizer: dict[str, Any] | None = None
     step: int = 0
+    provenance: dict[str, Any] = field(default_factory=dict)  # {"parent": weights hash | None, "data": {...}}
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
@@ -51,6 +57,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
             "model": ckpt.model,
             "optimizer": ckpt.optimizer,
             "step": int(ckpt.step),
+            "provenance": json.loads(json.dumps(ckpt.provenance)),
         },
         buf,
     )
@@ -80,7 +87,7 @@ def load_checkpoint(path: str | Path, kind: str, expect_meta: dict[str, Any] | N
         if want != meta.get(key):
             diff = _differences(meta.get(key), want, key)
             raise CheckpointError(f"checkpoint {path} was trained with other settings ({'; '.join(diff[:3])}); retrain or point to another file")
-    return Checkpoint(kind=kind, meta=meta, model=raw["model"], optimizer=raw.get("optimizer"), step=int(raw.get("step", 0)))
+    return Checkpoint(kind=kind, meta=meta, model=raw["model"], optimizer=raw.get("optimizer"), step=int(raw.get("step", 0)), provenance=raw.get("provenance") or {})
 
 
 def _differences(have: Any, want: Any, prefix: str) -> list[str]:
