@@ -1,0 +1,100 @@
+"""Pose evaluation by render and compare (paper III-B.4): the gate that decides which poses the robot trusts.
+
+The object is rendered at its estimate with the system's renderer (all
+objects of the frame together, so that one's pose explains another's
+occlusion). Two numbers:
+
+- s: cosine similarity of the auto-encoder codes of the observed RoI (masked
+  by the predicted segmentation, as at inference) and of the rendered RoI
+  (masked by the object's visible rendered pixels), both cut at the estimate;
+- e: mean |D̂ − D| over the pixels both masks share where depth is valid,
+  each pixel's difference clipped at ``clip_m``.
+
+The pose fails when s < s* (0.5) or e > e* (0.03 m), or when fewer than
+``min_points`` pixels of Ω_obj (the refinement's point set, which keeps only
+|D − D̄| < m) remain. e is taken without the margin m on purpose: over Ω_obj
+itself it could never exceed m = 2 cm, below e* = 3 cm, and would reject
+nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from selfpose.geometry import project
+from selfpose.perception.autoencoder import Autoencoder
+from selfpose.perception.codebook import encode_images
+from selfpose.perception.roi import RoiCamera
+
+
+@dataclass(frozen=True)
+class GateSettings:
+    min_similarity: float = 0.5  # s*
+    max_depth_error_m: float = 0.03  # e*
+    min_points: int = 30  # pixels of Ω_obj
+    margin_m: float = 0.02  # m of Ω_obj (as the refinement)
+    clip_m: float = 0.10  # per-pixel depth differences are clipped here before the mean
+
+
+@dataclass
+class Verdict:
+    """The gate's decision on one pose: accepted or not, s, e (m), points of Ω_obj, and why it failed ("" if accepted)."""
+
+    accepted: bool
+    similarity: float
+    depth_error_m: float
+    points: int
+    reason: str = ""
+
+    @classmethod
+    def failed(cls, reason: str) -> Verdict:
+        return cls(False, float("nan"), float("nan"), 0, reason)
+
+
+def evaluate_pose(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    predicted: np.ndarray,
+    T_cam_obj: np.ndarray,
+    rendered_rgb: np.ndarray,
+    rendered_depth: np.ndarray,
+    rendered_mask: np.ndarray,
+    net: Autoencoder,
+    camera: RoiCamera,
+    settings: GateSettings = GateSettings(),
+) -> Verdict:
+    """The verdict on ``T_cam_obj`` (4, 4) metres.
+
+    ``predicted`` (H, W) bool is the object's segmentation; ``rendered_*`` the
+    frame rendered at the estimates (rgb (H, W, 3) uint8, depth (H, W) metres,
+    and this object's visible pixels (H, W) bool).
+    """
+    h, w = depth.shape
+    t = np.asarray(T_cam_obj, dtype=np.float64)[:3, 3]
+    if t[2] <= 0.05:
+        return Verdict.failed("the pose is behind or at the camera")
+    u, v = project(K, t[None])[0]
+    if not (0 <= u < w and 0 <= v < h):
+        return Verdict.failed("the pose's centre is outside the image")
+    if not rendered_mask.any():
+        return Verdict.failed("the object at this pose is not visible (hidden or out of view)")
+    both = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0)
+    diff = np.abs(depth - rendered_depth)
+    points = int((both & (diff < settings.margin_m)).sum())
+    error = float(np.minimum(diff[both], settings.clip_m).mean()) if both.any() else float("nan")
+    observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
+    rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
+    if not observed.any():
+        return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)")
+    codes = encode_images(net, np.stack([observed, rendered]))
+    s = float(codes[0] @ codes[1])
+    if points < settings.min_points:
+        return Verdict(False, s, error, points, f"too few points ({points} < {settings.min_points})")
+    if s < settings.min_similarity:
+        return Verdict(False, s, error, points, f"similarity {s:.2f} < {settings.min_similarity:g}")
+    if not error <= settings.max_depth_error_m:
+        return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm")
+    return Verdict(True, s, error, points)

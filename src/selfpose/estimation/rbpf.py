@@ -1,0 +1,316 @@
+"""PoseRBPF: a Rao-Blackwellized particle filter over an object's 6D pose (paper III-B.1, Deng et al. RSS 2019).
+
+Each particle is a translation (u, v, z) — the object centre's pixel and its
+camera-frame depth — carrying a full distribution over the codebook's rotation
+grid (an array of ``grid.size``). One filter step on an image:
+
+1. cut every particle's RoI with the auto-encoder's RoI camera (masked by the
+   object's segmentation, as the auto-encoders were trained), encode them all
+   in one call;
+2. cosine similarities of the codes with the whole codebook, divided by their
+   maximum and passed through a Gaussian centred at 1 (width σ, PoseRBPF's
+   configs use about 0.05), give a likelihood per (particle, rotation);
+3. per particle: posterior over rotations = likelihood × prior; the particle's
+   weight is its largest entry (``particle_weight="max"``) or, as PoseRBPF
+   does, its sum (``"sum"``, the translation's likelihood marginalised over
+   rotation). Measured on clean rendered frames with small auto-encoders, the
+   sum prefers ambiguous RoIs: a RoI 20 px off the object matches many
+   rotations moderately well and outweighs the centred RoI that matches one
+   rotation sharply (mean likelihood 0.015 against 0.008), so the particles
+   drifted off the object; the best entry ranks them the right way;
+4. optionally (RGB-D) the depth of each particle's best rotations, taken from
+   a depth codebook, is compared with the observed depth in its RoI, and
+   multiplies their likelihood (see :mod:`selfpose.perception.depth_codebook`);
+5. resample (systematic), jitter translations, smooth rotation distributions.
+
+The estimate is the weighted mean translation and the mode of the weighted
+mixture of rotation distributions, refined to the weighted mean of the
+rotations around the mode: the mode is symmetry-safe (equivalent rotations of
+a symmetric object are separate peaks; the mean over all of them would be
+none of them), the local mean gives sub-bin accuracy.
+
+Tensors: rotation distributions live in torch (``(N, grid.size)`` float32),
+everything else in numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from selfpose.geometry import make_transform
+from selfpose.perception.autoencoder import Autoencoder
+from selfpose.perception.codebook import Codebook
+from selfpose.perception.depth_codebook import DepthCodebook
+from selfpose.perception.roi import RoiCamera, camera_rotation, roi_tensor
+from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """PoseRBPF settings (paper and PoseRBPF defaults where they give one)."""
+
+    particles: int = 300  # PoseRBPF's configs: 300 to initialize
+    steps: int = 3  # filter steps on the same image (K)
+    sigma_uv_px: float = 20.0  # initial (u, v) ~ N(detected centre, σ)
+    depth_range_m: float = 0.1  # initial z ~ U(D(u, v) ± d/2)
+    likelihood_width: float = 0.05  # σ of the Gaussian on 1 − s/s_max
+    particle_weight: str = "max"  # "max": a particle's best rotation's posterior; "sum": marginalised over rotations (see the module docstring)
+    uv_noise_px: float = 3.0  # jitter of (u, v) after resampling, between steps on one image
+    z_noise_m: float = 0.008  # jitter of z after resampling
+    rotation_smoothing: float = 0.6  # σ in grid cells of the blur of rotation distributions between steps
+    use_depth: bool = False  # RGB-D: the depth of each particle's best rotations enters its likelihood
+    depth_sigma_m: float = 0.01  # width of the depth likelihood (mean |Δ depth|)
+    depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
+    depth_top_k: int = 8  # rotations per particle whose depth is compared
+    global_particles: int = 900  # global initialization: particles spread over the image
+    global_steps: int = 6
+    seed: int = 0
+
+
+@dataclass
+class FilterEstimate:
+    """What the filter believes after its steps.
+
+    ``T_cam_obj`` (4, 4) metres; ``uvz`` the mean translation particle; ``score``
+    the best cosine similarity seen in the last step; ``spread_px`` the weighted
+    std of the particles' (u, v).
+    """
+
+    T_cam_obj: np.ndarray
+    uvz: np.ndarray
+    score: float
+    spread_px: float
+
+
+class PoseRBPF:
+    """The particle filter of one object. Create, :meth:`init_around` or :meth:`init_global`, then :meth:`step`."""
+
+    def __init__(
+        self,
+        net: Autoencoder,
+        codebook: Codebook,
+        camera: RoiCamera,
+        settings: FilterSettings = FilterSettings(),
+        depth_codebook: DepthCodebook | None = None,
+        diameter: float | None = None,
+    ):
+        if settings.use_depth and depth_codebook is None:
+            raise ValueError("the RGB-D filter needs a depth codebook")
+        self.net = net
+        self.codebook = codebook
+        self.camera = camera
+        self.settings = settings
+        self.depth_codebook = depth_codebook
+        self.diameter = float(diameter) if diameter is not None else camera.side_m / 1.2
+        self.grid = codebook.grid
+        self.rng = np.random.default_rng(settings.seed)
+        self._codes = torch.from_numpy(np.ascontiguousarray(codebook.codes, dtype=np.float32))
+        self.uvz = np.zeros((0, 3))
+        self.rotations = torch.zeros(0, self.grid.size)
+        self.weights = np.zeros(0)
+        self.last_score = 0.0
+
+    # -- initial particles ------------------------------------------------------------------------
+
+    def init_around(self, centre_uv: tuple[float, float], depth: np.ndarray, fallback_z: float, n: int | None = None) -> None:
+        """Particles around a detected centre: (u, v) ~ N(centre, σ_uv), z ~ U(D(u, v) ± d/2).
+
+        ``depth`` (H, W) metres (0 = no measurement); where D(u, v) is missing
+        ``fallback_z`` (e.g. the detection's predicted centre depth) stands in.
+        """
+        s = self.settings
+        n = n or s.particles
+        uv = np.asarray(centre_uv, dtype=np.float64)[None] + self.rng.normal(0.0, s.sigma_uv_px, (n, 2))
+        base = _depth_at(depth, uv, fallback_z)
+        z = base + self.rng.uniform(-s.depth_range_m / 2, s.depth_range_m / 2, n)
+        self._reset(np.column_stack([uv, np.maximum(z, 0.05)]))
+
+    def init_global(self, depth: np.ndarray, candidates: np.ndarray | None = None, n: int | None = None) -> None:
+        """Particles spread over the image where depth is valid (or over ``candidates`` (H, W) bool pixels).
+
+        For an object the segmentation did not find: the paper's curriculum relies on it.
+        """
+        s = self.settings
+        n = n or s.global_particles
+        ok = depth > 0 if candidates is None else (candidates & (depth > 0))
+        vs, us = np.nonzero(ok)
+        if len(us) == 0:
+            raise ValueError("no pixel with valid depth to place particles on")
+        pick = self.rng.integers(0, len(us), n)
+        uv = np.column_stack([us[pick], vs[pick]]).astype(np.float64) + self.rng.uniform(-0.5, 0.5, (n, 2))
+        # the centre lies behind the visible surface, by up to the object's radius
+        z = depth[vs[pick], us[pick]] + self.rng.uniform(0.0, self.diameter / 2, n)
+        self._reset(np.column_stack([uv, z]))
+
+    def _reset(self, uvz: np.ndarray) -> None:
+        self.uvz = uvz
+        self.rotations = torch.full((len(uvz), self.grid.size), 1.0 / self.grid.size)
+        self.weights = np.full(len(uvz), 1.0 / len(uvz))
+
+    # -- one step ----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def step(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, resample: bool = True) -> FilterEstimate:
+        """One filter update on an image; returns the estimate (before resampling).
+
+        ``mask`` (H, W) bool is the object's segmentation (None: the RoIs are
+        masked by depth around each particle's z instead, for global search
+        when segmentation found nothing).
+        """
+        if len(self.uvz) == 0:
+            raise RuntimeError("initialize the particles first (init_around or init_global)")
+        rois, masks = self._rois(rgb, depth, K, mask)
+        codes = self.net.encode(roi_tensor(rois))
+        sim = codes @ self._codes.T  # (N, G) cosine similarities
+        self.last_score = float(sim.max())
+        lik = self._likelihood(sim)
+        empty = torch.from_numpy(masks.reshape(len(masks), -1).sum(1) < 0.02 * masks[0].size)
+        lik[empty] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
+        post = lik * self.rotations
+        if self.settings.use_depth:
+            post = self._depth_update(post, depth, K, mask)
+        total = post.sum(1)
+        w = post.max(1).values / self.rotations.max(1).values.clamp_min(1e-30) if self.settings.particle_weight == "max" else total
+        post /= total.clamp_min(1e-30)[:, None]
+        weights = self.weights * w.double().numpy()
+        total = weights.sum()
+        self.weights = weights / total if total > 0 and np.isfinite(total) else np.full(len(weights), 1.0 / len(weights))
+        self.rotations = post
+        estimate = self.estimate(K)
+        if resample:
+            self._resample()
+        return estimate
+
+    def run(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, steps: int | None = None) -> FilterEstimate:
+        """K steps on the same image (the last one without resampling, so the estimate keeps every particle)."""
+        steps = steps or self.settings.steps
+        for i in range(steps):
+            est = self.step(rgb, depth, K, mask, resample=i + 1 < steps)
+        return est
+
+    def _rois(self, rgb, depth, K, mask) -> tuple[np.ndarray, np.ndarray]:
+        """RGB RoIs (N, S, S, 3) uint8 as the auto-encoder takes them and their masks (N, S, S) bool."""
+        cam = self.camera
+        if mask is not None:
+            ones = mask.astype(np.uint8)
+            m = np.stack([cam.crop(ones, K, u, v, z, nearest=True) > 0 for u, v, z in self.uvz])
+        else:
+            # no segmentation: keep what lies within the object's radius of each particle's depth
+            d = np.stack([cam.crop(depth, K, u, v, z, nearest=True) for u, v, z in self.uvz])
+            m = (d > 0) & (np.abs(d - self.uvz[:, 2, None, None]) < 0.6 * self.diameter)
+        rois = np.stack([cam.crop(rgb, K, u, v, z) for u, v, z in self.uvz])
+        rois[~m] = 0
+        return rois, m
+
+    def _likelihood(self, sim: torch.Tensor) -> torch.Tensor:
+        top = sim.max().clamp_min(1e-6)
+        x = (1.0 - sim / top) / self.settings.likelihood_width
+        return torch.exp(-0.5 * x * x)
+
+    def _depth_update(self, post: torch.Tensor, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> torch.Tensor:
+        """Multiply each particle's best rotations by a depth likelihood from the depth codebook."""
+        s, book = self.settings, self.depth_codebook
+        cam = self.camera
+        idx = book.sample_indices()
+        observed = np.stack([cam.crop(depth, K, u, v, z, nearest=True).ravel()[idx] for u, v, z in self.uvz]).astype(np.float32)
+        valid = observed > 0
+        if mask is not None:
+            inside = np.stack([cam.crop(mask.astype(np.uint8), K, u, v, z, nearest=True).ravel()[idx] for u, v, z in self.uvz]) > 0
+            valid &= inside
+        obs_off = observed - self.uvz[:, 2:3].astype(np.float32)  # (N, P)
+        k = min(s.depth_top_k, post.shape[1])
+        top = post.topk(k, dim=1).indices.numpy()  # (N, k)
+        rend = book.offsets[top].astype(np.float32)  # (N, k, P)
+        both = valid[:, None, :] & np.isfinite(rend)
+        diff = np.minimum(np.abs(np.nan_to_num(rend) - obs_off[:, None, :]), s.depth_clip_m)
+        n = both.sum(2)
+        mean = np.where(n > 0, (diff * both).sum(2) / np.maximum(n, 1), s.depth_clip_m)
+        lik = np.exp(-0.5 * (mean / s.depth_sigma_m) ** 2).astype(np.float32)  # (N, k)
+        factor = torch.from_numpy(lik.min(1, keepdims=True)).expand_as(post).clone()  # outside the top k: the worst seen
+        factor.scatter_(1, torch.from_numpy(top), torch.from_numpy(lik))
+        return post * factor
+
+    # -- estimate and resampling ---------------------------------------------------------------
+
+    def estimate(self, K: np.ndarray) -> FilterEstimate:
+        """The current estimate: weighted mean translation, mode (refined locally) of the rotation mixture."""
+        w = self.weights
+        uvz = (w[:, None] * self.uvz).sum(0)
+        spread = float(np.sqrt((w * ((self.uvz[:, :2] - uvz[:2]) ** 2).sum(1)).sum()))
+        mix = (torch.from_numpy(w.astype(np.float32))[:, None] * self.rotations).sum(0)
+        R_roi = self._local_mean_rotation(mix.numpy())
+        u, v, z = uvz
+        t = z * np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([u, v, 1.0]))
+        T = make_transform(camera_rotation(K, u, v, R_roi), t)
+        return FilterEstimate(T_cam_obj=T, uvz=uvz, score=self.last_score, spread_px=spread)
+
+    def _local_mean_rotation(self, mix: np.ndarray) -> np.ndarray:
+        """Weighted mean (quaternions, sign-aligned) of the grid rotations in the 3×3×3 cells around the mode."""
+        shape = self.grid.shape
+        i, j, k = np.unravel_index(int(np.argmax(mix)), shape)
+        di, dj, dk = np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij")
+        ii = np.clip(i + di.ravel(), 0, shape[0] - 1)
+        jj = np.mod(j + dj.ravel(), shape[1])
+        kk = np.mod(k + dk.ravel(), shape[2])
+        flat = np.unique(np.ravel_multi_index((ii, jj, kk), shape))
+        q = matrix_to_quaternion(self.grid.rotations(flat))
+        centre = matrix_to_quaternion(self.grid.rotations(np.ravel_multi_index((i, j, k), shape)))
+        q = q * np.sign(q @ centre + 1e-12)[:, None]
+        mean = (mix[flat, None].astype(np.float64) * q).sum(0)
+        if np.linalg.norm(mean) < 1e-12:
+            return self.grid.rotations(np.ravel_multi_index((i, j, k), shape))
+        return quaternion_to_matrix(mean / np.linalg.norm(mean))
+
+    def _resample(self) -> None:
+        """Systematic resampling, then jitter of translations and a blur of the rotation distributions."""
+        s = self.settings
+        n = len(self.weights)
+        positions = (self.rng.random() + np.arange(n)) / n
+        idx = np.minimum(np.searchsorted(np.cumsum(self.weights), positions), n - 1)
+        self.uvz = self.uvz[idx] + np.column_stack([self.rng.normal(0, s.uv_noise_px, (n, 2)), self.rng.normal(0, s.z_noise_m, n)])
+        self.uvz[:, 2] = np.maximum(self.uvz[:, 2], 0.05)
+        rot = self.rotations[torch.from_numpy(idx)]
+        self.rotations = smooth_rotations(rot, self.grid.shape, s.rotation_smoothing) if s.rotation_smoothing > 0 else rot
+        self.weights = np.full(n, 1.0 / n)
+
+
+def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], sigma_cells: float) -> torch.Tensor:
+    """Gaussian blur (σ in grid cells) of distributions (N, G) on the (elevation, azimuth, in-plane) grid.
+
+    Azimuth and in-plane rotation wrap around; elevation is clamped at the poles.
+    Each distribution still sums to 1.
+    """
+    r = max(1, int(np.ceil(2 * sigma_cells)))
+    x = torch.arange(-r, r + 1, dtype=torch.float32)
+    g = torch.exp(-0.5 * (x / sigma_cells) ** 2)
+    g /= g.sum()
+    n = dist.shape[0]
+    v = dist.reshape(n, 1, *shape)
+    v = F.pad(v, (0, 0, 0, 0, r, r), mode="replicate")  # elevation
+    v = F.conv3d(v, g.view(1, 1, -1, 1, 1))
+    v = F.pad(v, (0, 0, r, r, 0, 0), mode="circular")  # azimuth
+    v = F.conv3d(v, g.view(1, 1, 1, -1, 1))
+    v = F.pad(v, (r, r, 0, 0, 0, 0), mode="circular")  # in-plane
+    v = F.conv3d(v, g.view(1, 1, 1, 1, -1))
+    out = v.reshape(n, -1)
+    return out / out.sum(1, keepdim=True).clamp_min(1e-30)
+
+
+def _depth_at(depth: np.ndarray, uv: np.ndarray, fallback: float) -> np.ndarray:
+    """Depth (N,) at pixels uv (N, 2) (nearest), ``fallback`` where missing or outside the image."""
+    h, w = depth.shape
+    u = np.rint(uv[:, 0]).astype(np.int64)
+    v = np.rint(uv[:, 1]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.full(len(uv), float(fallback))
+    d[inside] = np.where(depth[v[inside], u[inside]] > 0, depth[v[inside], u[inside]], fallback)
+    return d
+
+
+def with_depth(settings: FilterSettings, on: bool = True) -> FilterSettings:
+    """The same settings with the RGB-D likelihood switched on (or off)."""
+    return replace(settings, use_depth=on)

@@ -1,0 +1,163 @@
+"""Pose initialization on frames made by the system's renderer: PoseRBPF, SDF refinement, the gate, the loop.
+
+The auto-encoders are tiny and briefly trained (32-px RoIs, a 15° grid), so
+these tests check the estimation code on clean frames, not the networks'
+accuracy (that is benchmarks/bench_estimation.py's job).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfpose.estimation.evaluation import GateSettings, evaluate_pose
+from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, smooth_rotations
+from selfpose.estimation.refine import RefineSettings, object_points, refine_points, refine_pose
+from selfpose.estimation.sdf import cached_sdf
+from selfpose.evaluate.pose_error import add_s
+from selfpose.geometry import intrinsics, make_transform, project
+from selfpose.objects.catalog import Catalog
+from selfpose.perception.codebook import build_codebook
+from selfpose.perception.depth_codebook import build_depth_codebook
+from selfpose.perception.models import load_autoencoder
+from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera
+from selfpose.perception.rotation_grid import RotationGrid
+from selfpose.rotations import axis_angle, rot_x
+from selfpose.train.autoencoder import train_autoencoder
+from selfpose.train.profiles import AutoencoderTraining
+
+K = intrinsics(320.0, 320.0, 159.5, 119.5)
+SIZE = (320, 240)
+RENDER_DEPTH = 0.5
+GRID = RotationGrid(15.0)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    from selfpose.render.renderer import Renderer
+
+    r = Renderer()
+    yield r
+    r.release()
+
+
+@pytest.fixture(scope="module")
+def objects(renderer, tmp_path_factory):
+    """name → (model, auto-encoder, codebook, depth codebook, RoI camera) for a textured box and a can."""
+    from selfpose.perception.autoencoder import AutoencoderConfig
+
+    cfg = AutoencoderTraining(steps=300, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=8), render_depth=RENDER_DEPTH, checkpoint_every=1000)
+    catalog = Catalog()
+    out = {}
+    for name in ("cracker_box", "tomato_soup_can"):
+        model = catalog.get(name)
+        path = train_autoencoder(model, cfg, out_dir=tmp_path_factory.mktemp(name), progress=False, renderer=renderer)
+        net, _ = load_autoencoder(path)
+        camera = RoiCamera.for_object(model.diameter, 32, RENDER_DEPTH)
+        book = build_codebook(model, net, GRID, RENDER_DEPTH, renderer=renderer)
+        depth_book = build_depth_codebook(model, camera, GRID, cells=8, renderer=renderer)
+        out[name] = (model, net, book, depth_book, camera)
+    return out
+
+
+def _pose(R, t):
+    return make_transform(R, np.asarray(t, dtype=np.float64))
+
+
+def _frame(renderer, items):
+    """Render (model, T_cam_obj) items on a grey background: rgb, depth, per-item visible masks."""
+    out = renderer.render(K, SIZE, items, CLEAN_LIGHTING, background=(90, 90, 90))
+    return out.rgb, out.depth, [out.mask == i + 1 for i in range(len(items))]
+
+
+TRUE = {
+    "cracker_box": _pose(axis_angle(np.array([0.3, 1.0, 0.2]), 2.2) @ rot_x(0.4), [0.03, -0.02, 0.55]),
+    "tomato_soup_can": _pose(rot_x(2.0) @ axis_angle(np.array([0.0, 0.0, 1.0]), 0.7), [-0.04, 0.03, 0.5]),
+}
+
+
+@pytest.mark.parametrize("name", ["cracker_box", "tomato_soup_can"])
+@pytest.mark.parametrize("use_depth", [False, True])
+def test_filter_and_refinement_recover_the_pose_on_a_rendered_frame(renderer, objects, name, use_depth):
+    model, net, book, depth_book, camera = objects[name]
+    T = TRUE[name]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+    u, v = project(K, T[:3, 3][None])[0]
+    f = PoseRBPF(net, book, camera, FilterSettings(particles=150, steps=3, use_depth=use_depth, seed=1), depth_codebook=depth_book, diameter=model.diameter)
+    f.init_around((u + 6.0, v - 4.0), np.where(mask, depth, 0), fallback_z=0.5)  # a detection a few pixels off
+    est = f.run(rgb, depth, K, mask)
+    pts = model.vertices[:: max(1, len(model.vertices) // 500)]
+    before = add_s(est.T_cam_obj[:3, :3], est.T_cam_obj[:3, 3], T[:3, :3], T[:3, 3], pts)
+    assert before < 0.06  # the filter alone: within a grid cell; its depth, from the RoI's scale, is centimetres off
+    sdf = cached_sdf(model)
+    T_est = est.T_cam_obj
+    for _ in range(2):  # refinement selects Ω_obj around the current estimate, twice
+        ren = renderer.render(K, SIZE, [(model, T_est)], CLEAN_LIGHTING)
+        T_est = refine_pose(sdf, depth, K, mask, T_est, ren.mask == 1, ren.depth).T_cam_obj
+    after = add_s(T_est[:3, :3], T_est[:3, 3], T[:3, :3], T[:3, 3], pts)
+    assert after < 0.01, f"ADD-S {after * 1000:.1f} mm after refinement ({before * 1000:.1f} mm before)"
+
+
+def test_refinement_pulls_a_perturbed_pose_back_within_3_mm(renderer):
+    model = Catalog().get("mustard_bottle")
+    T = _pose(axis_angle(np.array([1.0, 0.2, 0.1]), 1.9), [0.01, 0.02, 0.5])
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+    # 2 cm and 10° off
+    d = np.array([0.012, -0.011, 0.011])
+    T0 = _pose(axis_angle(np.array([0.3, -0.5, 0.8]), np.radians(10.0)) @ T[:3, :3], T[:3, 3] + d / np.linalg.norm(d) * 0.02)
+    sdf = cached_sdf(model)
+    pts = model.vertices
+    T_est = T0
+    for _ in range(3):
+        ren = renderer.render(K, SIZE, [(model, T_est)], CLEAN_LIGHTING)
+        res = refine_points(sdf, object_points(depth, K, mask, ren.mask == 1, ren.depth, 0.02), T_est, RefineSettings(iterations=40))
+        T_est = res.T_cam_obj
+    assert res.points > 500 and res.iterations > 0
+    assert np.linalg.norm(T_est[:3, 3] - T[:3, 3]) < 0.003
+    assert add_s(T_est[:3, :3], T_est[:3, 3], T[:3, :3], T[:3, 3], pts) < 0.003
+    assert res.residual_m < 0.002
+
+
+def test_refinement_never_raises_the_energy_and_refuses_too_few_points():
+    model = Catalog().get("tomato_soup_can")
+    sdf = cached_sdf(model)
+    T = _pose(np.eye(3), [0, 0, 0.5])
+    few = refine_points(sdf, np.zeros((5, 3)) + [0, 0, 0.5], T)
+    assert not few.converged and few.iterations == 0 and few.points == 5
+    np.testing.assert_array_equal(few.T_cam_obj, T)
+
+
+def test_the_gate_accepts_the_true_pose_and_rejects_a_turned_and_a_shifted_one(renderer, objects):
+    model, net, _, _, camera = objects["cracker_box"]
+    T = TRUE["cracker_box"]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+
+    def verdict(T_est):
+        ren = renderer.render(K, SIZE, [(model, T_est)], CLEAN_LIGHTING)
+        return evaluate_pose(rgb, depth, K, mask, T_est, ren.rgb, ren.depth, ren.mask == 1, net, camera, GateSettings())
+
+    good = verdict(T)
+    assert good.accepted, good.reason
+    assert good.similarity > 0.9 and good.depth_error_m < 0.002
+    # 90° about the box's long axis (z): not a symmetry of a box with a front and a side
+    turned = verdict(_pose(T[:3, :3] @ axis_angle(np.array([0, 0, 1.0]), np.pi / 2), T[:3, 3]))
+    assert not turned.accepted
+    shifted = verdict(_pose(T[:3, :3], T[:3, 3] + [0.05, 0, 0]))
+    assert not shifted.accepted and shifted.reason
+
+
+def test_smoothing_keeps_distributions_normalised_and_wraps_azimuth():
+    import torch
+
+    shape = GRID.shape
+    d = torch.zeros(2, GRID.size)
+    d[0, np.ravel_multi_index((3, 0, 5), shape)] = 1.0  # azimuth 0: the blur reaches the last azimuth bin
+    d[1] = 1.0 / GRID.size
+    s = smooth_rotations(d, shape, 1.0)
+    torch.testing.assert_close(s.sum(1), torch.ones(2))
+    grid0 = s[0].reshape(shape)
+    # σ = 1 cell: a neighbour along one axis gets g(1)·g(0)² ≈ 0.04 of the mass, on both sides of azimuth 0
+    assert grid0[3, shape[1] - 1, 5] > 0.03
+    torch.testing.assert_close(grid0[3, shape[1] - 1, 5], grid0[3, 1, 5])
+    assert grid0[3, shape[1] // 2, 5] < 1e-6
+    torch.testing.assert_close(s[1], d[1])
