@@ -42,6 +42,12 @@ def test_snapshot_writes_rgb_depth_and_true_outlines(tmp_path, cache, monkeypatc
     assert sorted(meta["names"]) == ["cracker_box", "tomato_soup_can"]
     assert len(meta["frames"][0]["objects"]) == 2
     assert "cracker_box" in stdout
+    # K.json beside the images makes the folder a frame folder for `selfpose estimate --frame`
+    from selfpose.data.frame_files import read_frame
+
+    rgb2, depth2, K = read_frame(out)
+    assert np.array_equal(rgb2, rgb) and np.allclose(depth2, depth_mm / 1000.0)
+    assert np.allclose(K, meta["frames"][0]["K"])
 
 
 def test_tour_saves_every_reached_view(tmp_path, cache, monkeypatch, capsys):

@@ -11,6 +11,7 @@ import typer
 
 from selfpose.cli.common import run_guarded
 from selfpose.cli.demo import demo
+from selfpose.cli.estimate import estimate
 from selfpose.cli.objects import app as objects_app
 from selfpose.cli.train import app as train_app
 from selfpose.cli.train import codebook_app
@@ -27,6 +28,7 @@ app.add_typer(objects_app, name="objects")
 app.add_typer(world_app, name="world")
 app.add_typer(train_app, name="train")
 app.add_typer(codebook_app, name="codebook")
+app.command()(estimate)
 app.command()(demo)
 
 

@@ -18,12 +18,11 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the world's scenes.")] = 0,
     cache: CacheOption = None,
 ) -> None:
-    """Build the catalog, tour the simulated world, train perception, segment a world snapshot; results under --out."""
-    import math
-
-    import numpy as np
-
-    from selfpose.collect.waypoints import ring_waypoints
+    """Build the catalog, tour the simulated world, train perception, segment a world snapshot, estimate its poses; results under --out."""
+    from selfpose.cli.estimate import estimate_and_report, world_source
+    from selfpose.collect.waypoints import default_view
+    from selfpose.estimation.initialization import InitSettings
+    from selfpose.evaluate.world_poses import world_pose_errors
     from selfpose.objects.catalog import Catalog
     from selfpose.perception.detector import ObjectDetector
     from selfpose.perception.overlay import segmentation_overlay
@@ -40,31 +39,36 @@ def demo(
     out.mkdir(parents=True, exist_ok=True)
     catalog = Catalog(cache)
 
-    typer.echo("1/4 object catalog")
+    typer.echo("1/5 object catalog")
     models = catalog.build_all(progress=True)
     save_png(catalog_sheet(models, progress=True), out / "catalog.png")
     save_png(catalog_sheet(models, material="physical", progress=True), out / "catalog_physical.png")
     typer.echo(f"    wrote {out / 'catalog.png'} and {out / 'catalog_physical.png'} (what the simulated world shows)")
 
-    typer.echo("2/4 a tour of the simulated world")
+    typer.echo("2/5 a tour of the simulated world")
     tour = run_tour(out / "world_tour", objects=5, seed=seed, catalog=catalog, cache_dir=cache)
     typer.echo(f"    wrote {len(tour.frames)} frames to {tour.out}" + (f" (skipped unreachable azimuths {tour.skipped})" if tour.skipped else ""))
 
-    typer.echo(f"3/4 perception networks of the {prof.name} profile (trained on synthetic images, or reused from the cache)")
+    typer.echo(f"3/5 perception networks of the {prof.name} profile (trained on synthetic images, or reused from the cache)")
     perception = train_perception(prof, catalog, cache_dir=cache, progress=True)
 
-    typer.echo("4/4 segmentation of a world snapshot")
+    typer.echo("4/5 segmentation of a world snapshot")
     detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
     with make_world(WorldConfig(seed=seed), catalog, cache) as world:
         world.workspace.present(names=list(prof.objects), seed=seed)
-        target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
-        wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(math.pi, math.pi))[0]
-        world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
+        view = default_view(world.workspace.centre)
+        world.robot.move_camera_look_at(view.eye, view.target, view.up)
         frame = world.camera.capture()
-    seg = detector(frame.rgb, frame.depth)
-    save_png_array(segmentation_overlay(frame.rgb, seg, perception.classes), out / "segmentation.png")
-    found = ", ".join(f"{perception.classes[d.label - 1]} ({d.score:.2f})" for d in seg.detections) or "nothing"
-    typer.echo(f"    detected: {found}\n    wrote {out / 'segmentation.png'}")
+        seg = detector(frame.rgb, frame.depth)
+        save_png_array(segmentation_overlay(frame.rgb, seg, perception.classes), out / "segmentation.png")
+        found = ", ".join(f"{perception.classes[d.label - 1]} ({d.score:.2f})" for d in seg.detections) or "nothing"
+        typer.echo(f"    detected: {found}\n    wrote {out / 'segmentation.png'}")
+
+        typer.echo("5/5 pose initialization on the same snapshot (errors against the world's truth)")
+        names = world.workspace.names()
+        estimate_and_report(out / "estimate", prof.name, perception, frame.rgb, frame.depth, frame.K, names, InitSettings(),
+                            source=world_source(seed, frame, names), save_frame=True, cache=cache,
+                            score=lambda results: world_pose_errors(world, frame, results, perception.models))
 
 
 def save_png_array(image, path: Path) -> None:

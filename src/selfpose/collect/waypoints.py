@@ -76,3 +76,21 @@ def ring_waypoints(centre: Sequence[float], elevation: float, distance: float, c
         out.append(LookAt(eye=centre + distance * direction, target=centre.copy(), up=view_up,
                           azimuth=float(a), elevation=float(elevation)))
     return out
+
+
+DEFAULT_VIEW_ELEVATION = np.radians(55.0)
+"""Elevation of the standard view of the workspace, radians: high enough to see into the clutter."""
+DEFAULT_VIEW_DISTANCE_M = 0.5
+"""Eye-to-target distance of the standard view, metres (the Panda reaches it on the robot's side)."""
+DEFAULT_VIEW_TARGET_HEIGHT_M = 0.05
+"""Height of the looked-at point above the workspace centre, metres: about the middle of a tabletop object."""
+
+
+def default_view(workspace_centre: Sequence[float], azimuth: float = np.pi) -> LookAt:
+    """The standard single view of the workspace: 55° elevation, 0.5 m, from the robot's side (azimuth π).
+
+    ``workspace_centre`` (3,) is the table's centre in the base frame, metres;
+    the view looks at a point 5 cm above it.
+    """
+    target = np.asarray(workspace_centre, dtype=np.float64) + np.array([0.0, 0.0, DEFAULT_VIEW_TARGET_HEIGHT_M])
+    return ring_waypoints(target, DEFAULT_VIEW_ELEVATION, DEFAULT_VIEW_DISTANCE_M, 1, azimuth_range=(azimuth, azimuth))[0]

@@ -11,7 +11,8 @@ Per frame they write ``<stem>_rgb.png``, ``<stem>_depth.png`` (colour-mapped,
 black = no depth), ``<stem>_depth_mm.png`` (uint16, millimetres, 0 = invalid;
 BOP's ``depth_scale`` 1.0) and ``<stem>_overlay.png`` (true object outlines and
 names over the RGB), plus ``frames.json`` with K, the believed and true camera
-poses, joints, timestamps and the true object poses.
+poses, joints, timestamps and the true object poses. A snapshot also writes
+``K.json``, so that its folder is a frame folder (:mod:`selfpose.data.frame_files`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from selfpose.collect.waypoints import ring_waypoints
+from selfpose.data.frame_files import depth_to_mm, write_K
 from selfpose.interfaces import Frame
 from selfpose.world.config import WorldConfig
 from selfpose.world.errors import UnreachablePose, WorldError
@@ -53,11 +55,6 @@ def depth_colormap(depth: np.ndarray, near: float | None = None, far: float | No
     rgb = bgr[..., ::-1].copy()
     rgb[~valid] = 0
     return rgb
-
-
-def depth_to_mm(depth: np.ndarray) -> np.ndarray:
-    """Depth (H, W) metres → uint16 millimetres (0 = invalid), saturating at 65.535 m."""
-    return np.clip(np.round(np.asarray(depth, dtype=np.float64) * 1000.0), 0, 65535).astype(np.uint16)
 
 
 def outline_overlay(rgb: np.ndarray, truth: FrameTruth, thickness: int = 2) -> np.ndarray:
@@ -199,6 +196,8 @@ def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
             truth = world.oracle.truth(frame)
             paths = save_frame(frame, truth, out, "snapshot")
             _write_json(out / "frames.json", {"names": presented, "seed": seed, "frames": [_frame_record(frame, truth, "snapshot")]})
+            paths["K"] = out / "K.json"  # with the rgb and depth_mm files: a frame folder `selfpose estimate --frame` reads
+            write_K(paths["K"], frame.K)
             bar.update()
     return TourResult(out=out, frames=[paths], names=presented)
 
