@@ -46,7 +46,7 @@ def objects(renderer, tmp_path_factory):
     """name → (model, auto-encoder, codebook, depth codebook, RoI camera) for a textured box and a can."""
     from selfpose.perception.autoencoder import AutoencoderConfig
 
-    cfg = AutoencoderTraining(steps=300, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=8), render_depth=RENDER_DEPTH, checkpoint_every=1000)
+    cfg = AutoencoderTraining(steps=400, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=16), render_depth=RENDER_DEPTH, checkpoint_every=1000)
     catalog = Catalog()
     out = {}
     for name in ("cracker_box", "tomato_soup_can"):
@@ -153,11 +153,105 @@ def test_smoothing_keeps_distributions_normalised_and_wraps_azimuth():
     d = torch.zeros(2, GRID.size)
     d[0, np.ravel_multi_index((3, 0, 5), shape)] = 1.0  # azimuth 0: the blur reaches the last azimuth bin
     d[1] = 1.0 / GRID.size
-    s = smooth_rotations(d, shape, 1.0)
+    s = smooth_rotations(d, shape, 1)
     torch.testing.assert_close(s.sum(1), torch.ones(2))
     grid0 = s[0].reshape(shape)
-    # σ = 1 cell: a neighbour along one axis gets g(1)·g(0)² ≈ 0.04 of the mass, on both sides of azimuth 0
-    assert grid0[3, shape[1] - 1, 5] > 0.03
+    # one [1, 2, 1]/4 pass: a neighbour along one axis gets ¼·½·½ of the mass, on both sides of azimuth 0
+    assert float(grid0[3, shape[1] - 1, 5]) == pytest.approx(1 / 16)
     torch.testing.assert_close(grid0[3, shape[1] - 1, 5], grid0[3, 1, 5])
     assert grid0[3, shape[1] // 2, 5] < 1e-6
     torch.testing.assert_close(s[1], d[1])
+
+
+# -- the initialization loop -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def perception(objects):
+    """A PerceptionModels of the two test objects; segmentation is replaced per test by a stub (see _stub)."""
+    from selfpose.perception.models import PerceptionModels
+    from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig
+
+    names = list(objects)
+    return PerceptionModels(
+        classes=names,
+        models={n: objects[n][0] for n in names},
+        segmentation=SegmentationNet(SegmentationNetConfig(num_classes=len(names), width=4, stages=2)),
+        autoencoders={n: objects[n][1] for n in names},
+        codebooks={n: objects[n][2] for n in names},
+        image_size=SIZE,
+        render_depth=RENDER_DEPTH,
+    )
+
+
+def _stub(perception, masks: dict[str, np.ndarray], depth):
+    """A detector that returns the given masks as detections (tests only: the pipeline's own comes from the network)."""
+    from selfpose.perception.detector import FrameSegmentation
+    from selfpose.perception.hough import Detection
+
+    def detect(rgb, depth_image=None):
+        labels = np.zeros(depth.shape, np.int64)
+        dets = []
+        for name, m in masks.items():
+            label = perception.label(name)
+            labels[m] = label
+            vs, us = np.nonzero(m)
+            dets.append(Detection(label, (float(us.mean()), float(vs.mean())), (int(us.min()), int(vs.min()), int(us.max()), int(vs.max())), 1.0, m, float(np.median(depth[m])), int(m.sum())))
+        return FrameSegmentation(labels=labels, detections=dets)
+
+    return detect
+
+
+def _initializer(perception, renderer, **settings):
+    from selfpose.estimation.initialization import InitSettings, PoseInitializer
+
+    base = InitSettings(filter=FilterSettings(particles=120, steps=3, seed=2))
+    from dataclasses import replace
+
+    return PoseInitializer(perception, replace(base, **settings), renderer=renderer)
+
+
+def test_the_loop_accepts_good_poses_of_both_objects_rendered_together(renderer, objects, perception):
+    T_box = _pose(TRUE["cracker_box"][:3, :3], [0.06, 0.0, 0.6])
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.06, 0.02, 0.5])
+    rgb, depth, (m_box, m_can) = _frame(renderer, [(objects["cracker_box"][0], T_box), (objects["tomato_soup_can"][0], T_can)])
+    init = _initializer(perception, renderer)
+    init.detector = _stub(perception, {"cracker_box": m_box, "tomato_soup_can": m_can}, depth)
+    messages = []
+    results = init(rgb, depth, K, ["cracker_box", "tomato_soup_can"], progress=lambda n, m: messages.append((n, m)))
+    assert [r.name for r in results] == ["cracker_box", "tomato_soup_can"]
+    for r, T in zip(results, (T_box, T_can)):
+        assert r.accepted, r.verdict.reason
+        model = perception.models[r.name]
+        assert add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T[:3, :3], T[:3, 3], model.vertices) < 0.01
+        assert r.times["filter"] > 0 and r.times["refinement"] > 0 and r.times["evaluation"] > 0
+    assert any(m == "accepted" for _, m in messages)
+
+
+def test_an_object_out_of_view_fails_with_a_reason_and_the_other_is_still_found(renderer, objects, perception):
+    T_box = _pose(TRUE["cracker_box"][:3, :3], [0.0, 0.0, 0.6])
+    rgb, depth, (m_box,) = _frame(renderer, [(objects["cracker_box"][0], T_box)])
+    init = _initializer(perception, renderer, max_attempts=2)
+    init.detector = _stub(perception, {"cracker_box": m_box}, depth)
+    box, can = init(rgb, depth, K, ["cracker_box", "tomato_soup_can"])
+    assert box.accepted, box.verdict.reason
+    assert not can.accepted and can.verdict.reason
+    assert can.method == "global"
+
+
+def test_degenerate_frames_give_failed_verdicts_or_one_line_errors(renderer, objects, perception):
+    T_box = _pose(TRUE["cracker_box"][:3, :3], [0.0, 0.0, 0.6])
+    rgb, depth, (m_box,) = _frame(renderer, [(objects["cracker_box"][0], T_box)])
+    init = _initializer(perception, renderer, max_attempts=1)
+    init.detector = _stub(perception, {"cracker_box": m_box}, depth)
+    with pytest.raises(ValueError, match="unknown object 'spoon'"):
+        init(rgb, depth, K, ["cracker_box", "spoon"])
+    # no depth at all
+    (r,) = init(rgb, np.zeros_like(depth), K, ["cracker_box"])
+    assert not r.accepted and "depth" in r.verdict.reason
+    # an all-black image: the RoIs are black, nothing to compare
+    (r,) = init(np.zeros_like(rgb), depth, K, ["cracker_box"])
+    assert not r.accepted and "empty" in r.verdict.reason
+    with pytest.raises(ValueError, match="rgb must be"):
+        init(rgb[..., 0], depth, K, ["cracker_box"])
+    assert init(rgb, depth, K, []) == []

@@ -59,6 +59,7 @@ class ObjectPose:
     method: str = ""  # "detection" or "global" (the last attempt's)
     times: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
     filter_score: float = float("nan")
+    T_filter: np.ndarray | None = None  # the last attempt's filter estimate, before refinement
 
     @property
     def accepted(self) -> bool:
@@ -167,9 +168,10 @@ class PoseInitializer:
                 det, mask = masks[n]
                 global_search = det is None or r.attempts > 2
                 say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}")
+                r.method = "global" if global_search else "detection"
                 try:
                     r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts)
-                    r.method = "global" if global_search else "detection"
+                    r.T_filter = r.T_cam_obj
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
@@ -232,7 +234,7 @@ class PoseInitializer:
                     continue
                 t1 = time.perf_counter()
                 _, mask = masks[n]
-                predicted = mask if mask is not None else np.ones(depth.shape, bool)
+                predicted = mask if mask is not None else (out.mask == ids[n]) & (depth > 0)
                 res = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, out.mask == ids[n], out.depth, s)
                 r.T_cam_obj = res.T_cam_obj
                 r.times["refinement"] += share + time.perf_counter() - t1
@@ -247,11 +249,11 @@ class PoseInitializer:
                 continue
             t1 = time.perf_counter()
             _, mask = masks[n]
-            if mask is None:
-                r.verdict = Verdict.failed("not segmented: no pixel of its class to compare with")
-            else:
-                p = self.perception
-                r.verdict = evaluate_pose(rgb, depth, K, mask, r.T_cam_obj, out.rgb, out.depth, out.mask == ids[n], p.autoencoders[n], p.roi_camera(n), self.settings.gate)
+            visible = out.mask == ids[n]
+            # without segmentation (global initialization of an object it missed), the rendered pixels stand in
+            predicted = mask if mask is not None else visible & (depth > 0)
+            p = self.perception
+            r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), self.settings.gate)
             r.times["evaluation"] += share + time.perf_counter() - t1
 
 

@@ -11,13 +11,14 @@ grid (an array of ``grid.size``). One filter step on an image:
    maximum and passed through a Gaussian centred at 1 (width σ, PoseRBPF's
    configs use about 0.05), give a likelihood per (particle, rotation);
 3. per particle: posterior over rotations = likelihood × prior; the particle's
-   weight is its largest entry (``particle_weight="max"``) or, as PoseRBPF
-   does, its sum (``"sum"``, the translation's likelihood marginalised over
-   rotation). Measured on clean rendered frames with small auto-encoders, the
-   sum prefers ambiguous RoIs: a RoI 20 px off the object matches many
-   rotations moderately well and outweighs the centred RoI that matches one
-   rotation sharply (mean likelihood 0.015 against 0.008), so the particles
-   drifted off the object; the best entry ranks them the right way;
+   weight is its sum, as in PoseRBPF (``particle_weight="sum"``: the
+   translation's likelihood marginalised over rotation), or its largest entry
+   (``"max"``). Measured on clean rendered cracker_box frames (32-px RoIs,
+   a 15° grid, 120 particles, 8 runs): with an auto-encoder trained 400 steps
+   the sum found the rotation within 5° in 8 of 8 runs, the largest entry in
+   6; with a collapsed one (150 steps, every code alike) the sum preferred
+   ambiguous RoIs off the object (a RoI 20 px off matched many rotations
+   moderately: mean likelihood 0.015 against 0.008 centred) and both failed;
 4. optionally (RGB-D) the depth of each particle's best rotations, taken from
    a depth codebook, is compared with the observed depth in its RoI, and
    multiplies their likelihood (see :mod:`selfpose.perception.depth_codebook`);
@@ -39,7 +40,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from selfpose.geometry import make_transform
 from selfpose.perception.autoencoder import Autoencoder
@@ -58,10 +58,10 @@ class FilterSettings:
     sigma_uv_px: float = 20.0  # initial (u, v) ~ N(detected centre, σ)
     depth_range_m: float = 0.1  # initial z ~ U(D(u, v) ± d/2)
     likelihood_width: float = 0.05  # σ of the Gaussian on 1 − s/s_max
-    particle_weight: str = "max"  # "max": a particle's best rotation's posterior; "sum": marginalised over rotations (see the module docstring)
+    particle_weight: str = "sum"  # "sum": marginalised over rotations (PoseRBPF); "max": the best rotation's (see the module docstring)
     uv_noise_px: float = 3.0  # jitter of (u, v) after resampling, between steps on one image
     z_noise_m: float = 0.008  # jitter of z after resampling
-    rotation_smoothing: float = 0.6  # σ in grid cells of the blur of rotation distributions between steps
+    rotation_blur_passes: int = 1  # [1, 2, 1]/4 blurs of the rotation distributions between steps (σ = √(passes/2) cells)
     use_depth: bool = False  # RGB-D: the depth of each particle's best rotations enters its likelihood
     depth_sigma_m: float = 0.01  # width of the depth likelihood (mean |Δ depth|)
     depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
@@ -170,7 +170,7 @@ class PoseRBPF:
         lik = self._likelihood(sim)
         empty = torch.from_numpy(masks.reshape(len(masks), -1).sum(1) < 0.02 * masks[0].size)
         lik[empty] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
-        post = lik * self.rotations
+        post = lik.mul_(self.rotations)
         if self.settings.use_depth:
             post = self._depth_update(post, depth, K, mask)
         total = post.sum(1)
@@ -196,31 +196,30 @@ class PoseRBPF:
         """RGB RoIs (N, S, S, 3) uint8 as the auto-encoder takes them and their masks (N, S, S) bool."""
         cam = self.camera
         if mask is not None:
-            ones = mask.astype(np.uint8)
-            m = np.stack([cam.crop(ones, K, u, v, z, nearest=True) > 0 for u, v, z in self.uvz])
+            m = cam.crop_many(mask.astype(np.uint8), K, self.uvz, nearest=True) > 0
         else:
             # no segmentation: keep what lies within the object's radius of each particle's depth
-            d = np.stack([cam.crop(depth, K, u, v, z, nearest=True) for u, v, z in self.uvz])
+            d = cam.crop_many(depth, K, self.uvz, nearest=True)
             m = (d > 0) & (np.abs(d - self.uvz[:, 2, None, None]) < 0.6 * self.diameter)
-        rois = np.stack([cam.crop(rgb, K, u, v, z) for u, v, z in self.uvz])
+        rois = cam.crop_many(rgb, K, self.uvz)
         rois[~m] = 0
         return rois, m
 
     def _likelihood(self, sim: torch.Tensor) -> torch.Tensor:
-        top = sim.max().clamp_min(1e-6)
-        x = (1.0 - sim / top) / self.settings.likelihood_width
-        return torch.exp(-0.5 * x * x)
+        """exp(−½ ((1 − s/s_max)/σ)²) for similarities (N, G), computed in place (``sim`` is consumed)."""
+        top = float(sim.max().clamp_min(1e-6))
+        return sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5).exp_()
 
     def _depth_update(self, post: torch.Tensor, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> torch.Tensor:
         """Multiply each particle's best rotations by a depth likelihood from the depth codebook."""
         s, book = self.settings, self.depth_codebook
         cam = self.camera
         idx = book.sample_indices()
-        observed = np.stack([cam.crop(depth, K, u, v, z, nearest=True).ravel()[idx] for u, v, z in self.uvz]).astype(np.float32)
+        n_p = len(self.uvz)
+        observed = cam.crop_many(depth, K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx].astype(np.float32)
         valid = observed > 0
         if mask is not None:
-            inside = np.stack([cam.crop(mask.astype(np.uint8), K, u, v, z, nearest=True).ravel()[idx] for u, v, z in self.uvz]) > 0
-            valid &= inside
+            valid &= cam.crop_many(mask.astype(np.uint8), K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx] > 0
         obs_off = observed - self.uvz[:, 2:3].astype(np.float32)  # (N, P)
         k = min(s.depth_top_k, post.shape[1])
         top = post.topk(k, dim=1).indices.numpy()  # (N, k)
@@ -274,28 +273,27 @@ class PoseRBPF:
         self.uvz = self.uvz[idx] + np.column_stack([self.rng.normal(0, s.uv_noise_px, (n, 2)), self.rng.normal(0, s.z_noise_m, n)])
         self.uvz[:, 2] = np.maximum(self.uvz[:, 2], 0.05)
         rot = self.rotations[torch.from_numpy(idx)]
-        self.rotations = smooth_rotations(rot, self.grid.shape, s.rotation_smoothing) if s.rotation_smoothing > 0 else rot
+        self.rotations = smooth_rotations(rot, self.grid.shape, s.rotation_blur_passes)
         self.weights = np.full(n, 1.0 / n)
 
 
-def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], sigma_cells: float) -> torch.Tensor:
-    """Gaussian blur (σ in grid cells) of distributions (N, G) on the (elevation, azimuth, in-plane) grid.
+def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: int = 1) -> torch.Tensor:
+    """Blur distributions (N, G) on the (elevation, azimuth, in-plane) grid with ``passes`` [1, 2, 1]/4 kernels per axis.
 
+    One pass is close to a Gaussian of σ = 0.71 cells (``passes`` of them: σ = √(passes/2)).
     Azimuth and in-plane rotation wrap around; elevation is clamped at the poles.
-    Each distribution still sums to 1.
+    Each distribution still sums to 1. (A separable conv3d did the same 20× slower on the CPU.)
     """
-    r = max(1, int(np.ceil(2 * sigma_cells)))
-    x = torch.arange(-r, r + 1, dtype=torch.float32)
-    g = torch.exp(-0.5 * (x / sigma_cells) ** 2)
-    g /= g.sum()
     n = dist.shape[0]
-    v = dist.reshape(n, 1, *shape)
-    v = F.pad(v, (0, 0, 0, 0, r, r), mode="replicate")  # elevation
-    v = F.conv3d(v, g.view(1, 1, -1, 1, 1))
-    v = F.pad(v, (0, 0, r, r, 0, 0), mode="circular")  # azimuth
-    v = F.conv3d(v, g.view(1, 1, 1, -1, 1))
-    v = F.pad(v, (r, r, 0, 0, 0, 0), mode="circular")  # in-plane
-    v = F.conv3d(v, g.view(1, 1, 1, 1, -1))
+    v = dist.reshape(n, *shape)
+    for _ in range(passes):
+        for axis, wrap in ((1, False), (2, True), (3, True)):
+            if wrap:
+                lo, hi = v.roll(1, axis), v.roll(-1, axis)
+            else:
+                lo = torch.cat([v.narrow(axis, 0, 1), v.narrow(axis, 0, v.shape[axis] - 1)], axis)
+                hi = torch.cat([v.narrow(axis, 1, v.shape[axis] - 1), v.narrow(axis, v.shape[axis] - 1, 1)], axis)
+            v = 0.5 * v + 0.25 * (lo + hi)
     out = v.reshape(n, -1)
     return out / out.sum(1, keepdim=True).clamp_min(1e-30)
 

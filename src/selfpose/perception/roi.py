@@ -35,9 +35,11 @@ def roi_intrinsics(size: int, side_m: float, depth_m: float) -> np.ndarray:
     return intrinsics(f, f, c, c)
 
 
-def ray_rotation(K: np.ndarray, u: float, v: float) -> np.ndarray:
-    """R_cam_virt (3, 3): the smallest rotation taking the optical axis to the ray through pixel (u, v)."""
-    d = np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([u, v, 1.0]))
+def ray_rotation(K: np.ndarray, u, v) -> np.ndarray:
+    """R_cam_virt (..., 3, 3): the smallest rotation taking the optical axis to the ray through pixel (u, v) (scalars or arrays)."""
+    K = np.asarray(K, dtype=np.float64)
+    u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
     return rotation_between(np.array([0.0, 0.0, 1.0]), d)
 
 
@@ -175,10 +177,28 @@ class RoiCamera:
             return crop_roi(image, K, u, v, dist, self.side_m, self.size, nearest=nearest)
         return crop_masked_roi(image, mask, K, u, v, dist, self.side_m, self.size)
 
-    def crop_many(self, image: np.ndarray, K: np.ndarray, uvz: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-        """RoIs (N, S, S, C) for N particles ``uvz`` (N, 3) = (u px, v px, z m), masked where ``mask`` is given."""
+    def homographies(self, K: np.ndarray, uvz: np.ndarray) -> np.ndarray:
+        """H (N, 3, 3) mapping image pixels to the RoI pixels of N particles ``uvz`` (N, 3) = (u px, v px, z m)."""
+        K = np.asarray(K, dtype=np.float64)
         uvz = np.asarray(uvz, dtype=np.float64).reshape(-1, 3)
-        out = np.empty((len(uvz), self.size, self.size) + image.shape[2:], image.dtype)
-        for i, (u, v, z) in enumerate(uvz):
-            out[i] = self.crop(image, K, u, v, z, mask=mask)
+        R = ray_rotation(K, uvz[:, 0], uvz[:, 1])
+        dist = ray_distance(K, uvz[:, 0], uvz[:, 1], uvz[:, 2])
+        f = self.size * dist / self.side_m
+        c = (self.size - 1) / 2.0
+        K_roi = np.zeros((len(uvz), 3, 3))
+        K_roi[:, 0, 0] = K_roi[:, 1, 1] = f
+        K_roi[:, :2, 2] = c
+        K_roi[:, 2, 2] = 1.0
+        return K_roi @ np.swapaxes(R, -1, -2) @ np.linalg.inv(K)
+
+    def crop_many(self, image: np.ndarray, K: np.ndarray, uvz: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """RoIs (N, S, S[, C]) of ``image`` (H, W[, C]) for N particles ``uvz`` (N, 3) = (u px, v px, z m); 0 outside the image.
+
+        The same pixels as :meth:`crop` one by one, with the homographies computed at once.
+        """
+        flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        Hs = self.homographies(K, uvz)
+        out = np.empty((len(Hs), self.size, self.size) + image.shape[2:], image.dtype)
+        for i, H in enumerate(Hs):
+            out[i] = cv2.warpPerspective(image, H, (self.size, self.size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return out
