@@ -222,24 +222,13 @@ class PoseInitializer:
         out = self.renderer.render(K, (w, h), [(self.perception.models[n], r.T_cam_obj) for n, r in placed])
         return out, ids
 
-    def _refine(self, pending, results, rgb, depth, K, masks) -> None:
-        s = self.settings.refine
-        for _ in range(s.rounds):
-            t0 = time.perf_counter()
-            out, ids = self._render(results, K, depth.shape)
-            share = (time.perf_counter() - t0) / max(len(pending), 1)
-            for n in pending:
-                r = results[n]
-                if r.T_cam_obj is None:
-                    continue
-                t1 = time.perf_counter()
-                _, mask = masks[n]
-                predicted = mask if mask is not None else (out.mask == ids[n]) & (depth > 0)
-                res = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, out.mask == ids[n], out.depth, s)
-                r.T_cam_obj = res.T_cam_obj
-                r.times["refinement"] += share + time.perf_counter() - t1
+    def _for_each_rendered(self, stage: str, pending, results, depth, K, masks, fn) -> None:
+        """Render every posed object together, then ``fn(name, result, predicted, visible, rendering)`` for each pending one.
 
-    def _evaluate(self, pending, results, rgb, depth, K, masks) -> None:
+        ``visible`` is the object's rendered visible pixels; ``predicted`` its segmentation,
+        or, without one (global initialization of an object it missed), the rendered pixels
+        with valid depth. Time goes to ``stage``, the render shared among the objects.
+        """
         t0 = time.perf_counter()
         out, ids = self._render(results, K, depth.shape)
         share = (time.perf_counter() - t0) / max(len(pending), 1)
@@ -248,13 +237,27 @@ class PoseInitializer:
             if r.T_cam_obj is None:
                 continue
             t1 = time.perf_counter()
-            _, mask = masks[n]
             visible = out.mask == ids[n]
-            # without segmentation (global initialization of an object it missed), the rendered pixels stand in
-            predicted = mask if mask is not None else visible & (depth > 0)
-            p = self.perception
+            _, mask = masks[n]
+            fn(n, r, mask if mask is not None else visible & (depth > 0), visible, out)
+            r.times[stage] += share + time.perf_counter() - t1
+
+    def _refine(self, pending, results, rgb, depth, K, masks) -> None:
+        s = self.settings.refine
+
+        def refine(n, r, predicted, visible, out):
+            r.T_cam_obj = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, visible, out.depth, s).T_cam_obj
+
+        for _ in range(s.rounds):
+            self._for_each_rendered("refinement", pending, results, depth, K, masks, refine)
+
+    def _evaluate(self, pending, results, rgb, depth, K, masks) -> None:
+        p = self.perception
+
+        def evaluate(n, r, predicted, visible, out):
             r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), self.settings.gate)
-            r.times["evaluation"] += share + time.perf_counter() - t1
+
+        self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
 
 
 def _check_frame(rgb, depth, K):
