@@ -255,3 +255,19 @@ def test_degenerate_frames_give_failed_verdicts_or_one_line_errors(renderer, obj
     with pytest.raises(ValueError, match="rgb must be"):
         init(rgb[..., 0], depth, K, ["cracker_box"])
     assert init(rgb, depth, K, []) == []
+
+
+def test_intersection_share_sees_two_objects_in_one_place():
+    from selfpose.estimation.evaluation import interior_points, intersection_share
+
+    box, can = Catalog().get("cracker_box"), Catalog().get("tomato_soup_can")
+    sdf_box, sdf_can = cached_sdf(box), cached_sdf(can)
+    inner_box, inner_can = interior_points(sdf_box), interior_points(sdf_can)
+    assert np.all(sdf_box.distance(inner_box) < 0)
+    T = _pose(np.eye(3), [0.0, 0.0, 0.6])
+    # the box shifted by 3 cm along its 16.4 cm side: about half of it lies over 1 cm deep inside the other
+    assert intersection_share(inner_box, _pose(np.eye(3), [0.0, 0.03, 0.6]), sdf_box, T, 0.01) > 0.3
+    # a can standing 2 mm clear of the box's +x face (7.2 cm thick box, can radius 3.4 cm): nothing
+    assert intersection_share(inner_can, _pose(np.eye(3), [0.036 + 0.034 + 0.002, 0.0, 0.6]), sdf_box, T, 0.01) == 0.0
+    # the can pushed 3 cm into the box
+    assert intersection_share(inner_can, _pose(np.eye(3), [0.036 + 0.034 - 0.03, 0.0, 0.6]), sdf_box, T, 0.01) > 0.1

@@ -10,6 +10,13 @@ occlusion). Two numbers:
 - e: mean |D̂ − D| over the pixels both masks share where depth is valid,
   each pixel's difference clipped at ``clip_m``.
 
+Poses are also checked against each other: two objects cannot occupy the
+same space, so when more than 10% of one accepted object's volume lies over
+1 cm inside another accepted object (its SDF), the one with the lower s fails
+(:func:`intersection_share`). An object hidden behind others can be
+placed by a global initialization inside a neighbour, where little of it is
+visible to compare and the image alone cannot tell.
+
 The pose fails when s < s* (0.5) or e > e* (0.03 m), or when fewer than
 ``min_points`` pixels of Ω_obj (the refinement's point set, which keeps only
 |D − D̄| < m) remain. e is taken without the margin m on purpose: over Ω_obj
@@ -36,6 +43,8 @@ class GateSettings:
     min_points: int = 30  # pixels of Ω_obj
     margin_m: float = 0.02  # m of Ω_obj (as the refinement)
     clip_m: float = 0.10  # per-pixel depth differences are clipped here before the mean
+    max_intersection: float = 0.10  # share of an object's volume deeper than ``intersection_depth_m`` inside another
+    intersection_depth_m: float = 0.01
 
 
 @dataclass
@@ -98,3 +107,26 @@ def evaluate_pose(
     if not error <= settings.max_depth_error_m:
         return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm")
     return Verdict(True, s, error, points)
+
+
+def interior_points(sdf, max_points: int = 2000) -> np.ndarray:
+    """Points (N, 3) metres in the object's frame filling its inside: the SDF grid's voxel centres with negative distance.
+
+    Evenly subsampled to at most ``max_points``.
+    """
+    idx = np.argwhere(sdf.values < 0)
+    if len(idx) > max_points:
+        idx = idx[np.linspace(0, len(idx) - 1, max_points).astype(np.int64)]
+    return sdf.origin + idx * sdf.voxel
+
+
+def intersection_share(interior_a: np.ndarray, T_cam_a: np.ndarray, sdf_b, T_cam_b: np.ndarray, depth_m: float) -> float:
+    """Share of object a's volume lying deeper than ``depth_m`` inside object b.
+
+    ``interior_a`` (N, 3) are points filling a (its frame, metres; :func:`interior_points`),
+    ``sdf_b`` is b's :class:`~selfpose.estimation.sdf.SignedDistanceField`; poses are ``T_cam_obj`` (4, 4).
+    Objects that touch, with poses a few millimetres off, share nothing this deep.
+    """
+    T_b_a = np.linalg.inv(np.asarray(T_cam_b, dtype=np.float64)) @ np.asarray(T_cam_a, dtype=np.float64)
+    p = np.asarray(interior_a, dtype=np.float64) @ T_b_a[:3, :3].T + T_b_a[:3, 3]
+    return float(np.mean(sdf_b.distance(p) < -depth_m)) if len(p) else 0.0

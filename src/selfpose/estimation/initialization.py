@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from selfpose.estimation.evaluation import GateSettings, Verdict, evaluate_pose
+from selfpose.estimation.evaluation import GateSettings, Verdict, evaluate_pose, interior_points, intersection_share
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
 from selfpose.estimation.refine import RefineSettings, refine_pose
 from selfpose.estimation.sdf import cached_sdf
@@ -84,6 +84,7 @@ class PoseInitializer:
         self.cache_dir = cache_dir
         self._sdfs: dict = {}
         self._depth_books: dict = {}
+        self._interiors: dict = {}
 
     def close(self) -> None:
         if self._own_renderer:
@@ -258,6 +259,34 @@ class PoseInitializer:
             r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), self.settings.gate)
 
         self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
+        self._reject_intersections(pending, results)
+
+    def _reject_intersections(self, pending, results) -> None:
+        """Of two accepted poses that interpenetrate, the one with the lower similarity fails (see evaluation.py)."""
+        g = self.settings.gate
+        t0 = time.perf_counter()
+        accepted = [n for n, r in results.items() if r.accepted]
+        for a in accepted:
+            for b in accepted:
+                ra, rb = results[a], results[b]
+                if a == b or not (ra.accepted and rb.accepted) or a not in pending:
+                    continue
+                share = max(
+                    intersection_share(self._points(a), ra.T_cam_obj, self.sdf(b), rb.T_cam_obj, g.intersection_depth_m),
+                    intersection_share(self._points(b), rb.T_cam_obj, self.sdf(a), ra.T_cam_obj, g.intersection_depth_m),
+                )
+                if share > g.max_intersection:
+                    loser = ra if (ra.verdict.similarity < rb.verdict.similarity or b not in pending) else rb
+                    v = loser.verdict
+                    other = b if loser is ra else a
+                    loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of its points inside)")
+        for n in pending:
+            results[n].times["evaluation"] += (time.perf_counter() - t0) / max(len(pending), 1)
+
+    def _points(self, name: str) -> np.ndarray:
+        if name not in self._interiors:
+            self._interiors[name] = interior_points(self.sdf(name), 1000)
+        return self._interiors[name]
 
 
 def _check_frame(rgb, depth, K):
