@@ -116,6 +116,8 @@ def main() -> None:
     ap.add_argument("--particles", type=int, nargs="*", default=[50, 100, 200, 400])
     ap.add_argument("--no-sweep", action="store_true", help="only the initialization loop")
     ap.add_argument("--seed", type=int, default=70_000)
+    ap.add_argument("--gate-depth-over", choices=["both", "rendered"], default=None, help="pixels of the gate's depth error (default: the gate's setting)")
+    ap.add_argument("--max-depth-error", type=float, default=None, help="the gate's e* in metres (default: its setting)")
     ap.add_argument("--json", type=Path, default=Path("out/bench_estimation.json"))
     args = ap.parse_args()
 
@@ -133,6 +135,9 @@ def main() -> None:
     sweep = {f"{'rgbd' if d else 'rgb'}-{n}": [] for d, n in variants}
     loop_rows = []
     base = InitSettings()
+    if args.gate_depth_over or args.max_depth_error:
+        gate = replace(base.gate, **({"depth_error_over": args.gate_depth_over} if args.gate_depth_over else {}), **({"max_depth_error_m": args.max_depth_error} if args.max_depth_error else {}))
+        base = replace(base, gate=gate)
     inits = {key: PoseInitializer(perception, replace(base, filter=replace(base.filter, particles=n, use_depth=d), max_attempts=1), renderer=renderer) for (d, n), key in zip(variants, sweep)}
     default = PoseInitializer(perception, base, renderer=renderer)
     t_start = time.perf_counter()

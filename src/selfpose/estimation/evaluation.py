@@ -17,11 +17,17 @@ same space, so when more than 10% of one accepted object's volume lies over
 placed by a global initialization inside a neighbour, where little of it is
 visible to compare and the image alone cannot tell.
 
-The pose fails when s < s* (0.5) or e > e* (0.03 m), or when fewer than
+The pose fails when s < s* (0.5) or e > e* (0.01 m by default; the paper's
+0.03 m is a setting), or when fewer than
 ``min_points`` pixels of Ω_obj (the refinement's point set, which keeps only
 |D − D̄| < m) remain. e is taken without the margin m on purpose: over Ω_obj
-itself it could never exceed m = 2 cm, below e* = 3 cm, and would reject
-nothing.
+itself it could never exceed m = 2 cm, below the paper's e* = 3 cm, and
+would reject nothing. Why 1 cm: over the 1,800 poses of the estimation
+benchmark's 40 world frames (docs/estimation.md), the share of accepted poses
+within 2 cm (precision) went from 89.7% at 3 cm to 95.3% at 1 cm, the share
+of good poses accepted (recall) from 93.5% to 87.1%: most wrong poses that
+passed were whole objects in the wrong place with e of 1–3 cm, while good
+poses lose only where their mask bleeds onto the background behind them.
 """
 
 from __future__ import annotations
@@ -39,10 +45,11 @@ from selfpose.perception.roi import RoiCamera
 @dataclass(frozen=True)
 class GateSettings:
     min_similarity: float = 0.5  # s*
-    max_depth_error_m: float = 0.03  # e*
+    max_depth_error_m: float = 0.01  # e* (the paper: 0.03 m; see docs/estimation.md for why 1 cm here)
     min_points: int = 30  # pixels of Ω_obj
     margin_m: float = 0.02  # m of Ω_obj (as the refinement)
     clip_m: float = 0.10  # per-pixel depth differences are clipped here before the mean
+    depth_error_over: str = "both"  # e over predicted ∩ rendered pixels ("both") or all rendered pixels ("rendered")
     max_intersection: float = 0.10  # share of an object's volume deeper than ``intersection_depth_m`` inside another
     intersection_depth_m: float = 0.01
 
@@ -93,7 +100,8 @@ def evaluate_pose(
     both = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0)
     diff = np.abs(depth - rendered_depth)
     points = int((both & (diff < settings.margin_m)).sum())
-    error = float(np.minimum(diff[both], settings.clip_m).mean()) if both.any() else float("nan")
+    over = both if settings.depth_error_over == "both" else rendered_mask & (depth > 0) & (rendered_depth > 0)
+    error = float(np.minimum(diff[over], settings.clip_m).mean()) if over.any() else float("nan")
     observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
     rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
     if not observed.any():
