@@ -180,8 +180,9 @@ class PoseInitializer:
                 self._refine(pending, results, rgb, depth, K, masks)
             self._evaluate(pending, results, rgb, depth, K, masks)
             budget = self.settings.time_budget_s
+            evaluated = pending
             pending = [n for n in pending if not results[n].accepted and results[n].attempts < self.settings.max_attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
-            for n in names:
+            for n in evaluated:
                 r = results[n]
                 say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (retrying)" if n in pending else ""))
         return [results[n] for n in names]
