@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from itertools import combinations
 
 import numpy as np
 
@@ -111,8 +112,6 @@ class PoseInitializer:
 
     def make_filter(self, name: str, seed: int) -> PoseRBPF:
         p, s = self.perception, self.settings.filter
-        from dataclasses import replace
-
         return PoseRBPF(
             p.autoencoders[name],
             p.codebooks[name],
@@ -267,20 +266,20 @@ class PoseInitializer:
         g = self.settings.gate
         t0 = time.perf_counter()
         accepted = [n for n, r in results.items() if r.accepted]
-        for a in accepted:
-            for b in accepted:
-                ra, rb = results[a], results[b]
-                if a == b or not (ra.accepted and rb.accepted) or a not in pending:
-                    continue
-                share = max(
-                    intersection_share(self._points(a), ra.T_cam_obj, self.sdf(b), rb.T_cam_obj, g.intersection_depth_m),
-                    intersection_share(self._points(b), rb.T_cam_obj, self.sdf(a), ra.T_cam_obj, g.intersection_depth_m),
-                )
-                if share > g.max_intersection:
-                    loser = ra if (ra.verdict.similarity < rb.verdict.similarity or b not in pending) else rb
-                    v = loser.verdict
-                    other = b if loser is ra else a
-                    loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of its points inside)")
+        for a, b in combinations(accepted, 2):
+            ra, rb = results[a], results[b]
+            if not (ra.accepted and rb.accepted) or (a not in pending and b not in pending):
+                continue  # one already failed here, or both were checked in an earlier round
+            share = max(
+                intersection_share(self._points(a), ra.T_cam_obj, self.sdf(b), rb.T_cam_obj, g.intersection_depth_m),
+                intersection_share(self._points(b), rb.T_cam_obj, self.sdf(a), ra.T_cam_obj, g.intersection_depth_m),
+            )
+            if share > g.max_intersection:
+                # a pose accepted in an earlier round stays; else the less similar one fails
+                a_loses = b not in pending or (a in pending and ra.verdict.similarity < rb.verdict.similarity)
+                loser, other = (ra, b) if a_loses else (rb, a)
+                v = loser.verdict
+                loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of a volume inside the other)")
         for n in pending:
             results[n].times["evaluation"] += (time.perf_counter() - t0) / max(len(pending), 1)
 

@@ -41,11 +41,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from selfpose.geometry import make_transform
 from selfpose.perception.autoencoder import Autoencoder
 from selfpose.perception.codebook import Codebook
 from selfpose.perception.depth_codebook import DepthCodebook
-from selfpose.perception.roi import RoiCamera, camera_rotation, roi_tensor
+from selfpose.perception.roi import RoiCamera, pose_from_roi, roi_tensor
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix
 
 
@@ -243,8 +242,7 @@ class PoseRBPF:
         mix = (torch.from_numpy(w.astype(np.float32))[:, None] * self.rotations).sum(0)
         R_roi = self._local_mean_rotation(mix.numpy())
         u, v, z = uvz
-        t = z * np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([u, v, 1.0]))
-        T = make_transform(camera_rotation(K, u, v, R_roi), t)
+        T = pose_from_roi(K, u, v, z, R_roi)
         return FilterEstimate(T_cam_obj=T, uvz=uvz, score=self.last_score, spread_px=spread)
 
     def _local_mean_rotation(self, mix: np.ndarray) -> np.ndarray:
