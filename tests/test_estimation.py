@@ -271,3 +271,48 @@ def test_intersection_share_sees_two_objects_in_one_place():
     assert intersection_share(inner_can, _pose(np.eye(3), [0.036 + 0.034 + 0.002, 0.0, 0.6]), sdf_box, T, 0.01) == 0.0
     # the can pushed 3 cm into the box
     assert intersection_share(inner_can, _pose(np.eye(3), [0.036 + 0.034 - 0.03, 0.0, 0.6]), sdf_box, T, 0.01) > 0.1
+
+
+def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perception):
+    """The camera circles a two-object scene; forward kinematics (here: exact) moves the particles, the filter follows."""
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+    from selfpose.geometry import invert, look_at
+
+    T_base_obj = {
+        "cracker_box": _pose(TRUE["cracker_box"][:3, :3], [0.06, 0.0, 0.0]),
+        "tomato_soup_can": _pose(TRUE["tomato_soup_can"][:3, :3], [-0.05, 0.03, 0.0]),
+    }
+    names = list(T_base_obj)
+
+    def camera(azimuth_deg):
+        a = np.radians(azimuth_deg)
+        eye = 0.55 * np.array([np.cos(a) * np.cos(0.9), np.sin(a) * np.cos(0.9), np.sin(0.9)])
+        return look_at(eye, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+
+    def frame(T_base_cam):
+        items = [(perception.models[n], invert(T_base_cam) @ T_base_obj[n]) for n in names]
+        rgb, depth, masks = _frame(renderer, items)
+        return rgb, depth, dict(zip(names, masks)), {n: T for n, (_, T) in zip(names, items)}
+
+    init = _initializer(perception, renderer)
+    T0 = camera(0.0)
+    rgb, depth, masks, truth = frame(T0)
+    init.detector = _stub(perception, masks, depth)
+    start = init(rgb, depth, K, names)
+    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+    tracker = PoseTracker(init, TrackSettings(particles=80), seed=3)
+    tracker.start(start, K, T0)
+    saved = 0
+    for i in range(1, 7):
+        T_base_cam = camera(4.0 * i)  # 4° of azimuth per frame: about 3 cm of camera travel
+        rgb, depth, masks, truth = frame(T_base_cam)
+        init.detector = _stub(perception, masks, depth)
+        out = tracker.update(rgb, depth, K, T_base_cam)
+        saved += out.all_accepted
+        for n in names:
+            p, T = out.poses[n], truth[n]
+            assert p.T_cam_obj is not None
+            err = add_s(p.T_cam_obj[:3, :3], p.T_cam_obj[:3, 3], T[:3, :3], T[:3, 3], perception.models[n].vertices)
+            assert err < 0.02, f"frame {i}, {n}: ADD-S {err * 1000:.1f} mm"
+        assert out.times["filter"] > 0 and out.times["motion"] > 0
+    assert saved >= 4  # most frames verified for both objects

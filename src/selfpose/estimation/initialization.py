@@ -110,8 +110,9 @@ class PoseInitializer:
             self._depth_books[name] = cached_depth_codebook(p.models[name], p.roi_camera(name), p.codebooks[name].grid, cache_dir=self.cache_dir, renderer=self.renderer)
         return self._depth_books[name]
 
-    def make_filter(self, name: str, seed: int) -> PoseRBPF:
-        p, s = self.perception, self.settings.filter
+    def make_filter(self, name: str, seed: int, settings: FilterSettings | None = None) -> PoseRBPF:
+        """A fresh PoseRBPF of ``name`` (``settings``: default the initializer's filter settings)."""
+        p, s = self.perception, settings or self.settings.filter
         return PoseRBPF(
             p.autoencoders[name],
             p.codebooks[name],
@@ -153,11 +154,10 @@ class PoseInitializer:
             return list(results.values())
 
         t0 = time.perf_counter()
-        seg = self.detector(rgb, depth)
+        seg, masks = self.segment(rgb, depth, names)
         t_seg = (time.perf_counter() - t0) / len(names)
         for r in results.values():
             r.times["segmentation"] = t_seg
-        masks = {n: self._object_mask(seg, n) for n in names}
 
         pending = list(names)
         while pending:
@@ -175,9 +175,7 @@ class PoseInitializer:
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
-            if self.settings.refinement:
-                self._refine(pending, results, rgb, depth, K, masks)
-            self._evaluate(pending, results, rgb, depth, K, masks)
+            self.verify(pending, results, rgb, depth, K, masks)
             budget = self.settings.time_budget_s
             evaluated = pending
             pending = [n for n in pending if not results[n].accepted and results[n].attempts < self.settings.max_attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
@@ -185,6 +183,22 @@ class PoseInitializer:
                 r = results[n]
                 say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (retrying)" if n in pending else ""))
         return [results[n] for n in names]
+
+    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict) -> None:
+        """SDF-refine (if enabled) and evaluate the poses of ``names`` in place, all posed objects rendered together.
+
+        ``results`` maps every object on the table to its :class:`ObjectPose` (those not in
+        ``names`` keep their pose and only explain occlusion); ``masks`` maps names to
+        (detection or None, segmentation mask (H, W) bool or None), as :meth:`segment` gives.
+        """
+        if self.settings.refinement:
+            self._refine(names, results, rgb, depth, K, masks)
+        self._evaluate(names, results, rgb, depth, K, masks)
+
+    def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str]) -> tuple[FrameSegmentation, dict]:
+        """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None)."""
+        seg = self.detector(rgb, depth)
+        return seg, {n: self._object_mask(seg, n) for n in names}
 
     def _object_mask(self, seg: FrameSegmentation, name: str):
         """(best detection or None, mask (H, W) bool or None) of ``name``'s class."""

@@ -41,11 +41,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from selfpose.estimation.grid_shift import grid_shift
 from selfpose.perception.autoencoder import Autoencoder
 from selfpose.perception.codebook import Codebook
 from selfpose.perception.depth_codebook import DepthCodebook
-from selfpose.perception.roi import RoiCamera, pose_from_roi, roi_tensor
-from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix
+from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_rotation, roi_tensor
+from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,62 @@ class PoseRBPF:
         # the centre lies behind the visible surface, by up to the object's radius
         z = depth[vs[pick], us[pick]] + self.rng.uniform(0.0, self.diameter / 2, n)
         self._reset(np.column_stack([uv, z]))
+
+    def init_at(self, T_cam_obj: np.ndarray, K: np.ndarray, n: int | None = None, spread_px: float = 4.0,
+                spread_m: float = 0.01, rotation_sigma_rad: float | None = None) -> None:
+        """Particles around a known pose ``T_cam_obj`` (4, 4): (u, v) ~ N(its pixel, spread), z ~ N(its depth, spread).
+
+        Every particle's rotation distribution is a Gaussian in angle around the pose's
+        RoI rotation (σ = one grid step unless given), so sub-cell accuracy is kept. How a
+        track starts from a verified initialization.
+        """
+        n = n or self.settings.particles
+        K = np.asarray(K, dtype=np.float64)
+        t = np.asarray(T_cam_obj, dtype=np.float64)[:3, 3]
+        u, v = (K @ t)[:2] / t[2]
+        uv = np.array([u, v])[None] + self.rng.normal(0.0, spread_px, (n, 2))
+        z = np.maximum(t[2] + self.rng.normal(0.0, spread_m, n), 0.05)
+        self._reset(np.column_stack([uv, z]))
+        R_roi = roi_rotation(K, u, v, np.asarray(T_cam_obj)[:3, :3])
+        sigma = rotation_sigma_rad or self.grid.step
+        angle = rotation_angle(self.grid.all_rotations, R_roi[None])
+        dist = torch.from_numpy(np.exp(-0.5 * (angle / sigma) ** 2).astype(np.float32))
+        self.rotations = (dist / dist.sum()).expand(n, -1).clone()
+
+    def move(self, T_new_old: np.ndarray, K: np.ndarray, translation_noise_m: float, rotation_noise_rad: float) -> None:
+        """Motion update for a camera that moved by ``T_new_old`` (4, 4) (old camera frame → new one, from forward kinematics).
+
+        Translations: t' = ΔR t + Δt + N(0, Σt) per particle, re-projected to (u, v, z).
+        Rotations: every distribution shifted by the RoI rotation the move causes at the
+        mean particle (ΔR seen through the rays of the old and the new centre pixel), by
+        trilinear resampling of the grid (:mod:`selfpose.estimation.grid_shift`), then
+        blurred by ΣR (``rotation_noise_rad``).
+        """
+        if len(self.uvz) == 0:
+            raise RuntimeError("initialize the particles first")
+        K = np.asarray(K, dtype=np.float64)
+        dR, dt = np.asarray(T_new_old)[:3, :3], np.asarray(T_new_old)[:3, 3]
+        rays = np.linalg.solve(K, np.column_stack([self.uvz[:, :2], np.ones(len(self.uvz))]).T).T
+        t_old = rays * self.uvz[:, 2:3]
+        mean_old = (self.weights[:, None] * t_old).sum(0)
+        mean_new = dR @ mean_old + dt
+        u0, v0 = (K @ mean_old)[:2] / mean_old[2]
+        u1, v1 = (K @ mean_new)[:2] / mean_new[2]
+        delta_roi = ray_rotation(K, u1, v1).T @ dR @ ray_rotation(K, u0, v0)
+        passes, side = blur_for_sigma(rotation_noise_rad, self.grid.step)
+        self.rotations = smooth_rotations(grid_shift(self.grid, delta_roi).apply(self.rotations), self.grid.shape, passes, side)
+        t_new = t_old @ dR.T + dt + self.rng.normal(0.0, translation_noise_m, t_old.shape)
+        z = np.maximum(t_new[:, 2], 0.05)
+        uv = (t_new @ K.T)[:, :2] / z[:, None]
+        self.uvz = np.column_stack([uv, z])
+
+    def translate(self, offset_cam: np.ndarray, K: np.ndarray) -> None:
+        """Shift every particle by ``offset_cam`` (3,) metres in the camera frame (a refined pose's correction)."""
+        K = np.asarray(K, dtype=np.float64)
+        rays = np.linalg.solve(K, np.column_stack([self.uvz[:, :2], np.ones(len(self.uvz))]).T).T
+        t = rays * self.uvz[:, 2:3] + np.asarray(offset_cam, dtype=np.float64)
+        z = np.maximum(t[:, 2], 0.05)
+        self.uvz = np.column_stack([(t @ K.T)[:, :2] / z[:, None], z])
 
     def _reset(self, uvz: np.ndarray) -> None:
         self.uvz = uvz
@@ -275,10 +332,11 @@ class PoseRBPF:
         self.weights = np.full(n, 1.0 / n)
 
 
-def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: int = 1) -> torch.Tensor:
-    """Blur distributions (N, G) on the (elevation, azimuth, in-plane) grid with ``passes`` [1, 2, 1]/4 kernels per axis.
+def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: int = 1, side: float = 0.25) -> torch.Tensor:
+    """Blur distributions (N, G) on the (elevation, azimuth, in-plane) grid with ``passes`` [a, 1 − 2a, a] kernels per axis (a = ``side``).
 
-    One pass is close to a Gaussian of σ = 0.71 cells (``passes`` of them: σ = √(passes/2)).
+    One pass has variance 2a cells²: the default [1, 2, 1]/4 is close to a Gaussian of
+    σ = 0.71 cells (``passes`` of them: σ = √(passes/2)); see :func:`blur_for_sigma`.
     Azimuth and in-plane rotation wrap around; elevation is clamped at the poles.
     Each distribution still sums to 1. (A separable conv3d did the same 20× slower on the CPU.)
     """
@@ -291,9 +349,16 @@ def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: in
             else:
                 lo = torch.cat([v.narrow(axis, 0, 1), v.narrow(axis, 0, v.shape[axis] - 1)], axis)
                 hi = torch.cat([v.narrow(axis, 1, v.shape[axis] - 1), v.narrow(axis, v.shape[axis] - 1, 1)], axis)
-            v = 0.5 * v + 0.25 * (lo + hi)
+            v = (1.0 - 2.0 * side) * v + side * (lo + hi)
     out = v.reshape(n, -1)
     return out / out.sum(1, keepdim=True).clamp_min(1e-30)
+
+
+def blur_for_sigma(sigma_rad: float, step_rad: float) -> tuple[int, float]:
+    """(passes, side) of :func:`smooth_rotations` whose blur has standard deviation ``sigma_rad`` on a grid of ``step_rad`` cells."""
+    var = (sigma_rad / step_rad) ** 2  # cells²
+    passes = max(1, int(np.ceil(var / 0.5)))  # a ≤ 1/4 keeps the kernel non-negative and unimodal
+    return passes, var / (2 * passes)
 
 
 def _depth_at(depth: np.ndarray, uv: np.ndarray, fallback: float) -> np.ndarray:

@@ -1,0 +1,184 @@
+"""Pose tracking while the camera moves (paper III-C): every object's PoseRBPF follows it from frame to frame.
+
+A track starts from a pose initialization. For each new frame, with the camera
+pose ``T_base_cam`` from forward kinematics:
+
+1. motion: the camera moved by ``T_cam1_cam0 = T_base_cam1⁻¹ · T_base_cam0``;
+   each object's particles move with it, t' = ΔR t + Δt + N(0, Σt), and their
+   rotation distributions are shifted by ΔR on the grid and blurred by ΣR
+   (:meth:`PoseRBPF.move`);
+2. one filter step on the frame (segmentation of the frame masks the RoIs);
+3. verification: all estimates rendered together, each SDF-refined and
+   evaluated by the gate (:meth:`PoseInitializer.verify`). An accepted
+   refinement pulls the particles by its correction, so the filter does not
+   drift away from what the depth confirms;
+4. an object whose evaluation failed ``lost_after`` frames in a row is
+   initialized again from the current frame (tracking recovers from loss
+   instead of drifting).
+
+The frame is worth saving when every object's pose passed the gate
+(:attr:`TrackedFrame.all_accepted`). ``filter_step=False`` tracks by forward
+kinematics alone (the motion update, no image), to measure what the filter adds.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from selfpose.estimation.evaluation import Verdict
+from selfpose.estimation.initialization import ObjectPose, PoseInitializer
+from selfpose.estimation.rbpf import PoseRBPF
+from selfpose.geometry import invert
+
+TRACK_STAGES = ("motion", "segmentation", "filter", "verification", "reinitialization")
+
+
+@dataclass(frozen=True)
+class TrackSettings:
+    """Tracking settings; the paper's process noise Σt, ΣR and PoseRBPF's 100 tracking particles by default."""
+
+    particles: int = 100
+    translation_noise_m: float = 0.015  # Σt
+    rotation_noise_rad: float = 0.05  # ΣR
+    steps_per_frame: int = 1
+    lost_after: int = 3  # consecutive failed evaluations before an object is initialized again
+    start_spread_px: float = 3.0  # particles around a verified pose when a track starts
+    start_spread_m: float = 0.005
+    filter_step: bool = True  # False: forward kinematics alone (no image), for measuring drift
+    verify: bool = True  # refine and evaluate every frame (the collection loop needs it; speed benchmarks may not)
+    follow_refinement: bool = True  # an accepted refinement moves the particles by its correction
+
+
+@dataclass
+class Track:
+    """One object's tracking state: its filter, its latest pose and verdict, how often it was lost."""
+
+    name: str
+    filter: PoseRBPF | None
+    pose: ObjectPose
+    failures: int = 0  # consecutive failed evaluations
+    reinitializations: int = 0
+    started_by: str = ""  # how the current track began: the initialization's method ("detection", "global")
+
+
+@dataclass
+class TrackedFrame:
+    """What one update produced: per object the verified pose, which objects were re-initialized, time per stage (s)."""
+
+    poses: dict[str, ObjectPose]
+    reinitialized: list[str] = field(default_factory=list)
+    times: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TRACK_STAGES, 0.0))
+
+    @property
+    def all_accepted(self) -> bool:
+        return bool(self.poses) and all(p.accepted for p in self.poses.values())
+
+    @property
+    def total_time(self) -> float:
+        return float(sum(self.times.values()))
+
+
+class PoseTracker:
+    """Tracks the objects of one scene; :meth:`start` from initialized poses, then :meth:`update` on every frame."""
+
+    def __init__(self, initializer: PoseInitializer, settings: TrackSettings = TrackSettings(), seed: int = 0):
+        self.initializer = initializer
+        self.settings = settings
+        self.seed = seed
+        self.tracks: dict[str, Track] = {}
+        self._T_base_cam: np.ndarray | None = None
+        self._filter_settings = replace(initializer.settings.filter, particles=settings.particles)
+        self._starts = 0
+
+    def start(self, poses: Sequence[ObjectPose], K: np.ndarray, T_base_cam: np.ndarray) -> None:
+        """Begin tracking from initialized ``poses`` seen by a camera at ``T_base_cam`` (4, 4) with intrinsics ``K``.
+
+        Objects without a pose are tracked as lost: the next update initializes them.
+        """
+        self.tracks = {}
+        self._T_base_cam = np.asarray(T_base_cam, dtype=np.float64).copy()
+        for p in poses:
+            self.tracks[p.name] = self._new_track(p, K)
+
+    def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0) -> Track:
+        f = None
+        if pose.T_cam_obj is not None:
+            self._starts += 1
+            f = self.initializer.make_filter(pose.name, seed=self.seed * 100_003 + self._starts, settings=self._filter_settings)
+            f.init_at(pose.T_cam_obj, K, spread_px=self.settings.start_spread_px, spread_m=self.settings.start_spread_m)
+        failures = 0 if pose.accepted else self.settings.lost_after if pose.T_cam_obj is None else 1
+        return Track(pose.name, f, pose, failures=failures, reinitializations=reinitializations, started_by=pose.method)
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.tracks)
+
+    def update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray) -> TrackedFrame:
+        """Track every object into a new frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)) taken at ``T_base_cam`` (4, 4)."""
+        if self._T_base_cam is None:
+            raise RuntimeError("start the tracker from initialized poses first")
+        s, init = self.settings, self.initializer
+        out = TrackedFrame(poses={})
+        T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        T_new_old = invert(T_base_cam) @ self._T_base_cam
+        self._T_base_cam = T_base_cam.copy()
+        names = self.names
+
+        t0 = time.perf_counter()
+        for tr in self.tracks.values():
+            if tr.filter is not None:
+                tr.filter.move(T_new_old, K, s.translation_noise_m, s.rotation_noise_rad)
+        out.times["motion"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        masks = init.segment(rgb, depth, names)[1] if (s.filter_step or s.verify) else dict.fromkeys(names, (None, None))
+        out.times["segmentation"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        results: dict[str, ObjectPose] = {}
+        for n, tr in self.tracks.items():
+            if tr.filter is None:
+                results[n] = ObjectPose(n, None, Verdict.failed("lost"), method=tr.started_by)
+                continue
+            if s.filter_step:
+                for _ in range(s.steps_per_frame):
+                    est = tr.filter.step(rgb, depth, K, masks[n][1])
+            else:
+                est = tr.filter.estimate(K)
+            results[n] = ObjectPose(n, est.T_cam_obj, Verdict.failed("not evaluated"), method=tr.started_by, T_filter=est.T_cam_obj, filter_score=est.score)
+        out.times["filter"] = time.perf_counter() - t0
+
+        if s.verify:
+            t0 = time.perf_counter()
+            posed = [n for n in names if results[n].T_cam_obj is not None]
+            init.verify(posed, results, rgb, depth, K, masks)
+            if s.follow_refinement:
+                for n in posed:
+                    r = results[n]
+                    if r.accepted and r.T_filter is not None:
+                        self.tracks[n].filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
+            out.times["verification"] = time.perf_counter() - t0
+
+        for n, tr in self.tracks.items():
+            tr.pose = results[n]
+            tr.failures = 0 if results[n].accepted else tr.failures + 1
+        if s.verify:
+            self._reinitialize(out, results, rgb, depth, K)
+        out.poses = results
+        return out
+
+    def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K) -> None:
+        lost = [n for n, tr in self.tracks.items() if tr.failures >= self.settings.lost_after]
+        if not lost:
+            return
+        t0 = time.perf_counter()
+        fresh = self.initializer(rgb, depth, K, lost)
+        for p in fresh:
+            self.tracks[p.name] = self._new_track(p, K, self.tracks[p.name].reinitializations + 1)
+            results[p.name] = p
+        out.reinitialized = lost
+        out.times["reinitialization"] = time.perf_counter() - t0
