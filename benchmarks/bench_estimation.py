@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import time
@@ -40,7 +39,7 @@ from selfpose.train.profiles import get_profile
 
 def world_frames(names: list[str], n: int, seed: int, catalog):
     """Yield (frame, truth) for ``n`` world frames with every object of ``names`` on the table."""
-    from selfpose.collect.waypoints import ring_waypoints
+    from selfpose.collect.waypoints import DEFAULT_POLICY
     from selfpose.world.config import WorldConfig
     from selfpose.world.errors import UnreachablePose
     from selfpose.world.factory import make_world
@@ -50,9 +49,7 @@ def world_frames(names: list[str], n: int, seed: int, catalog):
         rng = np.random.default_rng(seed + i)
         with make_world(WorldConfig(seed=seed + i), catalog) as world:
             world.workspace.present(names=names, seed=seed + i)
-            target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
-            az = math.radians(rng.uniform(100, 260))
-            wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(az, az))[0]
+            wp = DEFAULT_POLICY.standard_view(world.workspace.centre, azimuth_deg=rng.uniform(100, 260))
             i += 1
             try:
                 world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)

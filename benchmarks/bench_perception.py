@@ -103,9 +103,8 @@ def synthetic_scores(perception: PerceptionModels, profile, n_scenes: int, rende
 
 def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalog) -> dict:
     """Snapshots of the simulated world: 2–5 of the profile's objects, camera at 55° and 0.5 m, a random azimuth."""
-    import math
 
-    from selfpose.collect.waypoints import ring_waypoints
+    from selfpose.collect.waypoints import DEFAULT_POLICY
     from selfpose.geometry import project
     from selfpose.world.config import WorldConfig
     from selfpose.world.errors import UnreachablePose
@@ -119,9 +118,7 @@ def world_scores(perception: PerceptionModels, profile, n_snapshots: int, catalo
         with make_world(WorldConfig(seed=profile.seed + 20_000 + i), catalog) as world:
             k = int(rng.integers(2, min(5, len(names)) + 1))
             world.workspace.present(names=list(rng.choice(names, size=k, replace=False)), seed=i)
-            target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
-            az = math.radians(rng.uniform(100, 260))
-            wp = ring_waypoints(target, math.radians(55.0), 0.5, 1, azimuth_range=(az, az))[0]
+            wp = DEFAULT_POLICY.standard_view(world.workspace.centre, azimuth_deg=rng.uniform(100, 260))
             try:
                 world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
             except UnreachablePose:

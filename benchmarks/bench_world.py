@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from selfpose.collect.waypoints import ring_waypoints
+from selfpose.collect.waypoints import DEFAULT_POLICY, ring_waypoints
 from selfpose.objects.catalog import Catalog
 from selfpose.world import WorldConfig, make_world
 from selfpose.world.camera import SimCamera
@@ -53,8 +53,8 @@ def main() -> None:
     world = make_world(config, Catalog(args.cache), cache_dir=args.cache)
     names = world.workspace.present(names=OBJECTS[: args.objects], seed=0)
     print(f"world with {', '.join(names)} ready in {time.perf_counter() - t0:.1f} s (asset builds included)")
-    target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
-    wps = ring_waypoints(target, np.radians(55), 0.5, 4, azimuth_range=(np.radians(120), np.radians(240)))
+    policy = DEFAULT_POLICY
+    wps = ring_waypoints(policy.target(world.workspace.centre), np.radians(policy.elevation_deg), policy.distance_m, 4, azimuth_range=(np.radians(120), np.radians(240)))
     world.robot.move_camera_look_at(wps[1].eye, wps[1].target, wps[1].up)
 
     print("\ncapture() with TinyRenderer shadows + sensor model:")

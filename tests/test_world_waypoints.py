@@ -45,3 +45,37 @@ def test_bad_rings_are_refused(kwargs):
     args = dict(centre=[0, 0, 0], elevation=0.5, distance=0.5, count=4) | kwargs
     with pytest.raises(ValueError):
         ring_waypoints(**args)
+
+
+def test_the_sweep_starts_at_the_standard_view_and_alternates_rings():
+    from selfpose.collect.waypoints import ViewPolicy
+
+    policy = ViewPolicy(elevations_deg=(55.0, 70.0), azimuth_range_deg=(140.0, 220.0), frame_step_deg=20.0)
+    centre = np.array([0.5, 0.0, 0.0])
+    views = policy.sweep(centre)
+    std = policy.standard_view(centre)
+    assert np.allclose(views[0].eye, std.eye)
+    az = np.degrees([v.azimuth for v in views])
+    el = np.degrees([v.elevation for v in views])
+    assert np.allclose(az, [180, 200, 220, 220, 200, 180, 160, 140])
+    assert np.allclose(el, [55] * 3 + [70] * 5)
+    for v in views:
+        assert np.linalg.norm(v.eye - policy.target(centre)) == pytest.approx(policy.distance_m)
+    with pytest.raises(ValueError):
+        ViewPolicy(elevations_deg=(95.0,))
+
+
+def test_reachable_views_skip_what_the_arm_cannot_reach(cache):
+    from selfpose.collect.waypoints import ViewPolicy, reachable_views
+    from selfpose.world.config import WorldConfig
+    from selfpose.world.factory import make_world
+
+    with make_world(WorldConfig(seed=0), cache_dir=cache) as world:
+        policy = ViewPolicy()
+        views = ring_waypoints(policy.target(world.workspace.centre), np.radians(policy.elevation_deg), policy.distance_m, 4)
+        ok, skipped = reachable_views(world.robot, views)
+        reached = sorted(round(float(np.degrees(r.view.azimuth))) for r in ok)
+        assert 180 in reached and 0 in [round(float(np.degrees(v.azimuth))) for v in skipped]  # the far side is out of reach
+        for r in ok:
+            T = world.robot.forward_kinematics(r.joints, frame="camera")
+            assert np.linalg.norm(T[:3, 3] - r.view.eye) < 2e-3

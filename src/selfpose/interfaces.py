@@ -26,6 +26,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
+class Unreachable(Exception):
+    """No joint configuration within the limits puts the requested frame at the requested pose.
+
+    :meth:`Robot.inverse_kinematics` (and every command built on it) raises this, or a
+    subclass, before the arm moves.
+    """
+
+
 #: The Panda's ready pose (radians): elbow up, hand pointing down over the table.
 READY_JOINTS = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
 
@@ -165,7 +174,7 @@ class Robot(ABC):
                            q_start: Sequence[float] | None = None) -> np.ndarray:
         """Joint angles (7,) that put ``frame`` at ``T_base_target`` (4, 4), within the joint limits.
 
-        Raises an error (the world's ``UnreachablePose``) if no such solution exists.
+        Raises :class:`Unreachable` (the world's ``UnreachablePose`` is one) if no such solution exists.
         """
 
     @abstractmethod

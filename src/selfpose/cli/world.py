@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from selfpose.cli.common import CacheOption, UserError
+from selfpose.collect.waypoints import DEFAULT_POLICY
 
 app = typer.Typer(help="The simulated Panda cell: snapshots and camera tours.", no_args_is_help=True)
 
@@ -49,9 +50,9 @@ def snapshot(
     seed: SeedOption = 0,
     name: NamesOption = None,
     width: WidthOption = 640,
-    elevation: Annotated[float, typer.Option(help="Camera elevation above the table, degrees.")] = 55.0,
-    azimuth: Annotated[float, typer.Option(help="Camera azimuth about the workspace, degrees (180 = robot side).")] = 180.0,
-    distance: Annotated[float, typer.Option(help="Camera distance to the workspace centre, metres.")] = 0.5,
+    elevation: Annotated[float, typer.Option(help="Camera elevation above the table, degrees.")] = DEFAULT_POLICY.elevation_deg,
+    azimuth: Annotated[float, typer.Option(help="Camera azimuth about the workspace, degrees (180 = robot side).")] = DEFAULT_POLICY.azimuth_deg,
+    distance: Annotated[float, typer.Option(help="Camera distance to the workspace centre, metres.")] = DEFAULT_POLICY.distance_m,
     noiseless: NoiselessOption = False,
     cache: CacheOption = None,
 ) -> None:
@@ -74,8 +75,8 @@ def tour(
     seed: SeedOption = 0,
     name: NamesOption = None,
     count: Annotated[int, typer.Option(help="Number of way points on the ring.")] = 8,
-    elevation: Annotated[float, typer.Option(help="Ring elevation above the table, degrees.")] = 55.0,
-    distance: Annotated[float, typer.Option(help="Camera distance to the workspace centre, metres.")] = 0.5,
+    elevation: Annotated[float, typer.Option(help="Ring elevation above the table, degrees.")] = DEFAULT_POLICY.elevation_deg,
+    distance: Annotated[float, typer.Option(help="Camera distance to the workspace centre, metres.")] = DEFAULT_POLICY.distance_m,
     azimuth_start: Annotated[float, typer.Option(help="First way point's azimuth, degrees.")] = 90.0,
     azimuth_end: Annotated[float, typer.Option(help="Last way point's azimuth, degrees (start + 360 = full ring).")] = 270.0,
     width: WidthOption = 640,

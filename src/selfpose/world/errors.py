@@ -6,6 +6,8 @@ in a safe state such as "arm holding still"), so the caller can go on.
 
 from __future__ import annotations
 
+from selfpose.interfaces import Unreachable
+
 
 class WorldError(Exception):
     """A world operation failed; the message says why in one line."""
@@ -19,7 +21,7 @@ class WorkspaceFull(WorldError):
     """The requested objects do not fit on the free part of the table."""
 
 
-class UnreachablePose(WorldError):
+class UnreachablePose(WorldError, Unreachable):
     """No joint configuration within the limits puts the hand or camera at the requested pose."""
 
 

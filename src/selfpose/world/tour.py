@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from selfpose.collect.waypoints import ring_waypoints
+from selfpose.collect.waypoints import DEFAULT_POLICY, ring_waypoints
 from selfpose.data.frame_files import depth_to_mm, write_K
 from selfpose.interfaces import Frame
 from selfpose.world.config import WorldConfig
@@ -171,7 +171,8 @@ def _write_json(path: Path, data) -> None:
 
 
 def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: list[str] | None = None,
-             elevation_deg: float = 55.0, azimuth_deg: float = 180.0, distance: float = 0.5,
+             elevation_deg: float = DEFAULT_POLICY.elevation_deg, azimuth_deg: float = DEFAULT_POLICY.azimuth_deg,
+             distance: float = DEFAULT_POLICY.distance_m,
              config: WorldConfig | None = None, catalog=None, cache_dir=None, progress: bool = True) -> TourResult:
     """Put out ``objects`` random objects (or ``names``) with ``seed``, take one frame, save it under ``out``.
 
@@ -186,7 +187,7 @@ def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
         with world:
             bar.update()
             bar.set_postfix_str("moving the camera")
-            target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
+            target = DEFAULT_POLICY.target(world.workspace.centre)
             wp = ring_waypoints(target, math.radians(elevation_deg), distance, 1,
                                 azimuth_range=(math.radians(azimuth_deg), math.radians(azimuth_deg)))[0]
             world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
@@ -203,7 +204,7 @@ def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
 
 
 def run_tour(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: list[str] | None = None,
-             count: int = 8, elevation_deg: float = 55.0, distance: float = 0.5,
+             count: int = 8, elevation_deg: float = DEFAULT_POLICY.elevation_deg, distance: float = DEFAULT_POLICY.distance_m,
              azimuth_range_deg: tuple[float, float] = (90.0, 270.0), config: WorldConfig | None = None,
              catalog=None, cache_dir=None, progress: bool = True) -> TourResult:
     """Put objects out, move the camera through a ring of ``count`` way points and save every frame.
@@ -227,7 +228,7 @@ def run_tour(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
     result = TourResult(out=out, names=presented)
     records, overlays = [], []
     with world, bar:
-        target = world.workspace.centre + np.array([0.0, 0.0, 0.05])
+        target = DEFAULT_POLICY.target(world.workspace.centre)
         wps = ring_waypoints(target, math.radians(elevation_deg), distance, count,
                              azimuth_range=(math.radians(azimuth_range_deg[0]), math.radians(azimuth_range_deg[1])))
         for k, wp in enumerate(wps):
