@@ -174,7 +174,7 @@ class BopWriter:
                 raise DatasetError(f"{self.root} is a file, not a dataset folder")
             extra = sorted(p.name for p in self.root.iterdir() if not p.name.startswith(".") and p.name not in _FRESH_ROOT_ENTRIES)
             if extra:
-                raise DatasetError(f"{self.root} is not a selfpose BOP dataset (no {OBJECTS_FILE}) and not empty ({', '.join(extra[:3])}…); refusing to write into it")
+                raise DatasetError(f"{self.root} is not a selfpose BOP dataset (no {OBJECTS_FILE}) and not empty ({', '.join(extra[:3])}{', …' if len(extra) > 3 else ''}); refusing to write into it")
             known, info = {}, {}
         else:
             known, info = {}, {}
