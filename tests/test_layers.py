@@ -1,7 +1,8 @@
 """The runtime side of the loop does not depend on training or evaluation code.
 
-``perception/`` (the runtime networks) and ``estimation/`` (pose initialization)
-are what a robot runs; they load networks from checkpoint files and must not
+``perception/`` (the runtime networks), ``estimation/`` (initialization and
+tracking), ``interaction/`` (grasps, pushes, planning) and ``collect/`` (the
+collection loop) are what a robot runs; they load networks from checkpoint files and must not
 import ``selfpose.train`` (training loops, profiles), ``selfpose.evaluate``
 (scores against ground truth) or the CLI. Checked statically over every module.
 """
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "selfpose"
-RUNTIME = ("perception", "estimation")
+RUNTIME = ("perception", "estimation", "interaction", "collect")
 FORBIDDEN = ("selfpose.train", "selfpose.evaluate", "selfpose.cli")
 
 

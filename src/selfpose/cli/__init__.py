@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import typer
 
+from selfpose.cli.collect import collect
 from selfpose.cli.common import run_guarded
+from selfpose.cli.dataset import app as dataset_app
 from selfpose.cli.demo import demo
 from selfpose.cli.estimate import estimate
 from selfpose.cli.objects import app as objects_app
@@ -28,7 +30,9 @@ app.add_typer(objects_app, name="objects")
 app.add_typer(world_app, name="world")
 app.add_typer(train_app, name="train")
 app.add_typer(codebook_app, name="codebook")
+app.add_typer(dataset_app, name="dataset")
 app.command()(estimate)
+app.command()(collect)
 app.command()(demo)
 
 

@@ -1,0 +1,66 @@
+"""``selfpose collect``: the robot labels its own data in the simulated cell, scene after scene, into a BOP dataset."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from selfpose.cli.common import CacheOption, UserError
+from selfpose.cli.train import ProfileOption
+
+
+def collect(
+    out: Annotated[Path, typer.Option("--out", help="Dataset folder (BOP format; created, or resumed where a run stopped).")],
+    scenes: Annotated[int, typer.Option("--scenes", min=1, help="Scenes to collect in all (a resumed run counts the scenes already done).")] = 10,
+    objects: Annotated[list[str] | None, typer.Option("--objects", help="Objects to collect (repeatable; default: all the profile's networks know).")] = None,
+    profile: ProfileOption = "quick",
+    interaction: Annotated[str, typer.Option("--interaction", help="How the robot changes a scene: alternate (grasp, push, ...), grasp, push or none.")] = "alternate",
+    single: Annotated[int | None, typer.Option("--single", min=0, help="Scenes of one object each at the start (the curriculum; default: one per object).")] = None,
+    clutter: Annotated[int | None, typer.Option("--clutter", min=1, help="Objects in each clutter scene (default: all).")] = None,
+    frame_step: Annotated[float | None, typer.Option("--frame-step", help="Degrees of azimuth between two frames of the sweep.")] = None,
+    particles: Annotated[int | None, typer.Option("--particles", min=1, help="Particles per object while tracking (default 100).")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the world and of the run.")] = 0,
+    cache: CacheOption = None,
+) -> None:
+    """Present objects, initialize and track their poses over the way points, save verified frames, push or grasp, repeat."""
+    from selfpose.cli.estimate import _known_names, _load_perception, _profile, _renderer
+    from selfpose.collect.interaction import Interactor
+    from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+    from selfpose.collect.waypoints import DEFAULT_POLICY
+    from selfpose.data.bop import dataset_stats
+    from selfpose.estimation.initialization import PoseInitializer
+    from selfpose.estimation.tracking import TrackSettings
+    from selfpose.objects.catalog import Catalog
+    from selfpose.world.config import WorldConfig
+    from selfpose.world.factory import make_world
+
+    prof = _profile(profile)
+    names = _known_names(objects, prof) if objects else list(prof.objects)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a folder")
+    try:
+        settings = CollectSettings(
+            scenes=scenes,
+            curriculum=Curriculum(single_object_scenes=single, clutter_objects=clutter),
+            policy=replace(DEFAULT_POLICY, frame_step_deg=frame_step) if frame_step is not None else DEFAULT_POLICY,
+            track=TrackSettings(particles=particles) if particles is not None else TrackSettings(),
+            interaction=interaction,
+            seed=seed,
+        )
+    except ValueError as e:
+        raise UserError(str(e)) from e
+    catalog = Catalog(cache)
+    with _renderer() as renderer:
+        perception = _load_perception(prof, catalog, cache, renderer)
+        with make_world(WorldConfig(seed=seed), catalog, cache) as world, PoseInitializer(perception, renderer=renderer, cache_dir=cache) as init:
+            interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=cache) if interaction != "none" else None
+            collector = Collector(world.robot, world.camera, world.workspace, init, interactor, settings)
+            summary = collector.run(out, names)
+    s = dataset_stats(out)
+    per = ", ".join(f"{n} {c:,}" for n, c in s.instances_per_object.items()) or "none"
+    typer.echo(f"{out}: {s.scenes} scenes, {s.images:,} images, {s.instances:,} instances ({per}); "
+               f"{summary.interventions} human interventions in {summary.scenes} scenes")
+    typer.echo(f"run log: {out / 'collect_log.jsonl'}; look at the labels with `selfpose dataset show {out}`")

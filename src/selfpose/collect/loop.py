@@ -1,0 +1,358 @@
+"""The self-labelling loop (paper IV-A): present, initialize, track over way points saving verified frames, interact, repeat.
+
+One *scene* is one arrangement of objects on the table and one BOP scene in the
+dataset. For each scene:
+
+1. objects are put out by the :class:`~selfpose.interfaces.Workspace` as the
+   curriculum says (the paper's: first scenes hold one object each, so
+   initialization, globally if segmentation finds nothing, faces no clutter;
+   then clutter of several objects), or the scene is what the previous
+   scene's interaction left;
+2. the camera takes the standard view and every object's pose is initialized;
+   while some object keeps failing, the workspace rearranges the table (a
+   human intervention, counted as the paper counts them) and the robot tries
+   again, up to a limit;
+3. the camera sweeps the way points (:class:`~selfpose.collect.waypoints.ViewPolicy`)
+   while every object is tracked; a frame is saved, with masks rendered from
+   the self-made labels, only when every object's pose passed the gate after
+   SDF refinement;
+4. the robot pushes an object or grasps and places one, so the next scene is
+   new (checked by whether the depth image changed).
+
+The pipeline sees the world only through ``interfaces.py``; ``on_frame`` lets a
+harness (a benchmark, a test) look at every frame with the world's oracle
+without the loop ever holding it. Every scene is written atomically (a killed
+run loses at most the scene in progress), and a run log (JSONL, one record per
+scene) lets a new run resume where the last one stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from selfpose.collect.interaction import Interactor
+from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
+from selfpose.data.bop_writer import BopWriter
+from selfpose.estimation.initialization import ObjectPose, PoseInitializer
+from selfpose.estimation.tracking import PoseTracker, TrackedFrame, TrackSettings
+from selfpose.interfaces import Camera, Frame, Robot, Workspace
+
+RUN_LOG = "collect_log.jsonl"
+
+
+class CollectError(RuntimeError):
+    """A collection run cannot start or go on; the message says why in one line."""
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    """Which objects each scene holds: ``single_object_scenes`` scenes of one object each (in turn), then clutter.
+
+    A clutter setup holds ``clutter_objects`` objects (default: all) and is changed by
+    ``interactions_per_setup`` interactions (each making a new scene) before the
+    workspace puts out a fresh setup.
+    """
+
+    single_object_scenes: int | None = None  # default: one per object
+    clutter_objects: int | None = None
+    interactions_per_setup: int = 3
+
+    def plan(self, objects: Sequence[str], index: int, seed: int) -> tuple[list[str], bool]:
+        """(objects of scene ``index``, whether the workspace must put out a fresh setup for it)."""
+        objects = list(objects)
+        singles = len(objects) if self.single_object_scenes is None else self.single_object_scenes
+        if index < singles:
+            return [objects[index % len(objects)]], True
+        k = index - singles
+        per_setup = self.interactions_per_setup + 1
+        count = min(len(objects), self.clutter_objects or len(objects))
+        rng = np.random.default_rng((seed, k // per_setup))
+        names = sorted(rng.choice(objects, size=count, replace=False).tolist(), key=objects.index) if count < len(objects) else objects
+        return names, k % per_setup == 0
+
+
+@dataclass(frozen=True)
+class CollectSettings:
+    """A collection run's settings; the initializer's and tracker's own settings come with them."""
+
+    scenes: int = 10
+    curriculum: Curriculum = Curriculum()
+    policy: ViewPolicy = DEFAULT_POLICY
+    track: TrackSettings = TrackSettings()
+    max_interventions: int = 2  # rearrangements per scene when initialization keeps failing
+    interaction: str = "alternate"  # "push", "grasp", "alternate" (grasp, push, grasp, ...) or "none"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.scenes < 1:
+            raise ValueError(f"--scenes must be at least 1, got {self.scenes}")
+        if self.interaction not in ("push", "grasp", "alternate", "none"):
+            raise ValueError(f"interaction must be push, grasp, alternate or none, got {self.interaction!r}")
+
+
+@dataclass
+class SceneRecord:
+    """What the run log keeps of one scene."""
+
+    index: int
+    scene_id: int | None  # BOP scene id (None: nothing was saved)
+    objects: list[str]
+    fresh_setup: bool
+    interventions: int
+    initialization: dict[str, dict]  # per object: accepted, method, attempts, s, e, reason, time
+    frames: int
+    saved_images: int
+    instances: dict[str, int]
+    reinitializations: int
+    skipped_views: int
+    times: dict[str, float]
+    interaction: dict | None = None
+    error: str = ""
+
+
+@dataclass
+class CollectSummary:
+    """Totals of a run (including scenes of earlier runs that it resumed)."""
+
+    scenes: int = 0
+    images: int = 0
+    instances: dict[str, int] = field(default_factory=dict)
+    interventions: int = 0
+    frames: int = 0
+    seconds: float = 0.0
+    records: list[SceneRecord] = field(default_factory=list)
+
+    def add(self, r: SceneRecord) -> None:
+        self.scenes += 1
+        self.images += r.saved_images
+        for n, c in r.instances.items():
+            self.instances[n] = self.instances.get(n, 0) + c
+        self.interventions += r.interventions
+        self.frames += r.frames
+        self.seconds += r.times.get("total", 0.0)
+        self.records.append(r)
+
+    @property
+    def instance_count(self) -> int:
+        return int(sum(self.instances.values()))
+
+
+def read_run_log(out: str | os.PathLike) -> list[SceneRecord]:
+    """The scene records of ``out``'s run log (a torn last line, from a killed run, is ignored)."""
+    path = Path(out) / RUN_LOG
+    if not path.is_file():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            records.append(SceneRecord(**json.loads(line)))
+        except (json.JSONDecodeError, TypeError):
+            continue
+    return records
+
+
+def _append_log(out: Path, record: SceneRecord) -> None:
+    with open(out / RUN_LOG, "a") as f:
+        f.write(json.dumps(asdict(record), default=_jsonable) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+FrameHook = Callable[[Frame, TrackedFrame, bool], None]
+
+
+class Collector:
+    """The collection loop over one robot, camera and workspace; :meth:`run` collects into a BOP dataset.
+
+    Args:
+        robot, camera, workspace: the cell, through its interfaces only.
+        initializer: pose initialization (a :class:`PoseInitializer`, or anything called
+            the same way: ``(rgb, depth, K, names) -> list[ObjectPose]``).
+        interactor: pushes and grasps between scenes (None: the scenes change only
+            when the curriculum puts out a fresh setup).
+        settings: see :class:`CollectSettings`.
+        on_frame: ``(frame, tracked, saved)`` after every tracked frame, for a harness.
+        models: name → object model of every object the labels may name (default: the
+            initializer's networks' objects).
+        tracker_factory: ``seed -> tracker`` with ``start``/``update``/``tracks`` as
+            :class:`PoseTracker` (default: a PoseTracker on ``initializer``).
+        renderer: the renderer the dataset's masks are drawn with (default: the initializer's).
+    """
+
+    def __init__(self, robot: Robot, camera: Camera, workspace: Workspace, initializer: PoseInitializer,
+                 interactor: Interactor | None = None, settings: CollectSettings = CollectSettings(),
+                 on_frame: FrameHook | None = None, models=None, tracker_factory=None, renderer=None):
+        self.robot, self.camera, self.workspace = robot, camera, workspace
+        self.initializer = initializer
+        self.interactor = interactor
+        self.settings = settings
+        self.on_frame = on_frame
+        self.models = dict(models if models is not None else initializer.perception.models)
+        self.tracker_factory = tracker_factory or (lambda seed: PoseTracker(initializer, settings.track, seed=seed))
+        self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
+
+    def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True) -> CollectSummary:
+        """Collect ``settings.scenes`` scenes into the BOP dataset ``out`` (resuming a run that stopped there).
+
+        Raises CollectError (one line) for settings the loop cannot run with (no
+        objects, objects the networks do not know, no reachable way point); a full
+        disk ends the run with the finished scenes intact.
+        """
+        from tqdm import tqdm
+
+        s = self.settings
+        objects = list(objects or self.models)
+        if not objects:
+            raise CollectError("no objects to collect: name some with --objects")
+        unknown = [n for n in objects if n not in self.models]
+        if unknown:
+            raise CollectError(f"the networks do not know {', '.join(unknown)}; they know {', '.join(self.models)}")
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        views = self._plan_views()
+        writer = BopWriter(out, {n: self.models[n] for n in objects}, renderer=self.renderer)
+        done = read_run_log(out)
+        summary = CollectSummary()
+        for r in done:
+            summary.add(r)
+        bar = tqdm(total=s.scenes, initial=min(len(done), s.scenes), desc="collect", unit="scene", disable=not progress)
+        try:
+            for index in range(len(done), s.scenes):
+                names, fresh = s.curriculum.plan(objects, index, s.seed)
+                fresh = fresh or index == len(done)  # a resumed run starts from a fresh setup: the world is new
+                record = self._scene(index, names, fresh, views, writer, bar)
+                _append_log(out, record)
+                summary.add(record)
+                bar.update()
+                bar.set_postfix(images=summary.images, instances=summary.instance_count, interventions=summary.interventions)
+        finally:
+            bar.close()
+        return summary
+
+    def _plan_views(self) -> list[ReachableView]:
+        views, skipped = reachable_views(self.robot, self.settings.policy.sweep(self.workspace.centre))
+        if not views:
+            raise CollectError("the arm reaches none of the way points; choose a shorter view distance or other elevations")
+        self._skipped_views = len(skipped)
+        return views
+
+    # -- one scene ---------------------------------------------------------------------------------
+
+    def _scene(self, index: int, names: list[str], fresh: bool, views: list[ReachableView], writer: BopWriter, bar) -> SceneRecord:
+        s = self.settings
+        t_start = time.perf_counter()
+        times = dict.fromkeys(("initialization", "tracking", "capture", "motion", "saving", "interaction"), 0.0)
+        if fresh:
+            self.workspace.clear()
+            self.workspace.present(names=names, seed=s.seed * 7919 + index)
+        names = self.workspace.names()
+        record = SceneRecord(index=index, scene_id=None, objects=names, fresh_setup=fresh, interventions=0, initialization={}, frames=0,
+                             saved_images=0, instances={}, reinitializations=0, skipped_views=self._skipped_views, times=times)
+        bar.set_description(f"scene {index}: initializing {len(names)} object{'s' * (len(names) > 1)}")
+
+        poses, frame = self._initialize(names, record, times)
+        if not all(p.accepted for p in poses):
+            record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" for p in poses if not p.accepted)
+        else:
+            self._track(names, poses, frame, views, writer, record, times, bar)
+        if self.interactor is not None and s.interaction != "none":
+            t0 = time.perf_counter()
+            bar.set_description(f"scene {index}: interacting")
+            outcome = self.interactor.interact(self._interaction_kind(index), self._estimates(), np.random.default_rng((s.seed, index, 1)))
+            record.interaction = outcome.as_record()
+            times["interaction"] = time.perf_counter() - t0
+        times["total"] = time.perf_counter() - t_start
+        return record
+
+    def _interaction_kind(self, index: int) -> str:
+        k = self.settings.interaction
+        return k if k != "alternate" else ("grasp" if index % 2 == 0 else "push")
+
+    def _look(self, view: ReachableView, times: dict) -> Frame:
+        t0 = time.perf_counter()
+        self.robot.move_to_joints(view.joints)
+        t1 = time.perf_counter()
+        frame = self.camera.capture()
+        times["motion"] += t1 - t0
+        times["capture"] += time.perf_counter() - t1
+        return frame
+
+    def _initialize(self, names: list[str], record: SceneRecord, times: dict) -> tuple[list[ObjectPose], Frame]:
+        s = self.settings
+        standard = reachable_views(self.robot, [s.policy.standard_view(self.workspace.centre)])[0]
+        if not standard:
+            raise CollectError("the arm cannot reach the standard view")
+        while True:
+            frame = self._look(standard[0], times)
+            t0 = time.perf_counter()
+            poses = self.initializer(frame.rgb, frame.depth, frame.K, names)
+            times["initialization"] += time.perf_counter() - t0
+            record.initialization = {
+                p.name: {"accepted": p.accepted, "method": p.method, "attempts": p.attempts, "s": _num(p.verdict.similarity),
+                         "e_m": _num(p.verdict.depth_error_m), "reason": p.verdict.reason, "time_s": round(p.total_time, 3)}
+                for p in poses
+            }
+            if all(p.accepted for p in poses) or record.interventions >= s.max_interventions:
+                self._last_poses = (poses, frame.T_base_cam)
+                return poses, frame
+            # a person shuffles the table for the robot, as in the paper
+            record.interventions += 1
+            self.workspace.rearrange(seed=s.seed * 7919 + record.index * 31 + record.interventions)
+
+    def _track(self, names, poses, frame, views, writer: BopWriter, record: SceneRecord, times: dict, bar) -> None:
+        tracker = self.tracker_factory(self.settings.seed * 1009 + record.index)
+        tracker.start(poses, frame.K, frame.T_base_cam)
+        scene_id = writer.next_scene_id()
+        with writer.begin_scene(scene_id) as scene:
+            for k, view in enumerate(views):
+                bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
+                frame = self._look(view, times)
+                t0 = time.perf_counter()
+                tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam)
+                times["tracking"] += time.perf_counter() - t0
+                record.frames += 1
+                record.reinitializations += len(tracked.reinitialized)
+                save = tracked.all_accepted
+                if save:
+                    t0 = time.perf_counter()
+                    scene.add_image(frame.rgb, frame.depth, frame.K, frame.T_base_cam, [(n, tracked.poses[n].T_cam_obj) for n in names])
+                    times["saving"] += time.perf_counter() - t0
+                    record.saved_images += 1
+                    for n in names:
+                        record.instances[n] = record.instances.get(n, 0) + 1
+                if self.on_frame is not None:
+                    self.on_frame(frame, tracked, save)
+            self._last_poses = ([tracker.tracks[n].pose for n in names], frame.T_base_cam)
+            if record.saved_images:
+                t0 = time.perf_counter()
+                scene.finish()
+                times["saving"] += time.perf_counter() - t0
+                record.scene_id = scene_id
+            else:
+                scene.abort()
+
+    def _estimates(self) -> dict[str, np.ndarray | None]:
+        """Each object's latest pose in the base frame (None where it has none): what the interaction may use."""
+        poses, T_base_cam = self._last_poses
+        return {p.name: (T_base_cam @ p.T_cam_obj if p.T_cam_obj is not None and p.accepted else None) for p in poses}
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(float(x), 4)
+
+

@@ -1,0 +1,91 @@
+"""Test doubles for the collection loop: initialization and tracking that read the world's oracle.
+
+Tests only. They stand in for the networks so that the loop's own mechanics
+(curriculum, interventions, saving, resuming, the run log) are tested fast and
+exactly; the real estimation is tested in test_estimation.py and measured by
+benchmarks/bench_collection.py. Run as a script, this module is the collection
+run that test_collect.py kills mid-scene.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+from selfpose.collect.waypoints import ViewPolicy
+from selfpose.estimation.evaluation import Verdict
+from selfpose.estimation.initialization import ObjectPose
+from selfpose.estimation.tracking import Track, TrackedFrame
+from selfpose.world.config import WorldConfig, noiseless
+
+SMALL_POLICY = ViewPolicy(elevations_deg=(55.0, 70.0), azimuth_range_deg=(160.0, 200.0), frame_step_deg=20.0)
+
+
+def small_world_config(seed: int = 0) -> WorldConfig:
+    return noiseless(WorldConfig(seed=seed)).with_resolution(160, 120)
+
+
+def _truth(world, names):
+    """The oracle's current T_cam_obj per name (the arm stands still while a frame is taken)."""
+    by_name = {o.name: o.instance_id for o in world.oracle.objects()}
+    return {n: world.oracle.T_cam_obj(by_name[n]) for n in names if n in by_name}
+
+
+class OracleInitializer:
+    """Initialization that returns the true poses, except for the names in ``fail`` (which fail ``fail_times`` times)."""
+
+    def __init__(self, world, fail: tuple[str, ...] = (), fail_times: int = 10**9):
+        self.world = world
+        self.fail = set(fail)
+        self.fail_times = fail_times
+        self.calls = 0
+
+    def __call__(self, rgb, depth, K, names):
+        self.calls += 1
+        truth = _truth(self.world, names)
+        out = []
+        for n in names:
+            if n in self.fail and self.calls <= self.fail_times:
+                out.append(ObjectPose(n, None, Verdict.failed("told to fail"), attempts=1, method="detection"))
+            else:
+                out.append(ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), attempts=1, method="detection"))
+        return out
+
+
+class OracleTracker:
+    """Tracking that reports the true poses of every frame, each accepted."""
+
+    def __init__(self, world):
+        self.world = world
+        self.tracks: dict[str, Track] = {}
+
+    def start(self, poses, K, T_base_cam):
+        self.tracks = {p.name: Track(p.name, None, p) for p in poses}
+
+    def update(self, rgb, depth, K, T_base_cam):
+        truth = _truth(self.world, self.tracks)
+        poses = {n: ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
+        for n, p in poses.items():
+            self.tracks[n].pose = p
+        return TrackedFrame(poses=poses)
+
+
+def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), fail_times=10**9, on_frame=None) -> Collector:
+    from selfpose.objects.catalog import Catalog
+
+    catalog = Catalog()
+    models = {n: catalog.get(n) for n in ("foam_brick", "tomato_soup_can")}
+    return Collector(world.robot, world.camera, world.workspace, OracleInitializer(world, fail, fail_times), None, settings,
+                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world), renderer=renderer)
+
+
+def settings(scenes: int) -> CollectSettings:
+    return CollectSettings(scenes=scenes, curriculum=Curriculum(single_object_scenes=1, interactions_per_setup=0), policy=SMALL_POLICY, interaction="none")
+
+
+if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES
+    from selfpose.world.factory import make_world
+
+    out, scenes = sys.argv[1], int(sys.argv[2])
+    with make_world(small_world_config()) as world:
+        oracle_collector(world, settings(scenes)).run(out, ["foam_brick", "tomato_soup_can"], progress=False)

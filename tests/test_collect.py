@@ -1,0 +1,117 @@
+"""The collection loop's mechanics with oracle-backed stand-ins for the networks (see collect_doubles.py).
+
+What is checked: the curriculum's scenes, frames saved with the labels they were
+given, human interventions when initialization keeps failing, the run log, and
+resuming after a real process was killed mid-scene.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from collect_doubles import SMALL_POLICY, oracle_collector, settings, small_world_config
+
+from selfpose.collect.loop import RUN_LOG, CollectError, Curriculum, read_run_log
+from selfpose.data.bop import dataset_scenes, dataset_stats, read_mask, read_scene_camera, read_scene_gt, read_scene_gt_info
+from selfpose.world.factory import make_world
+
+TESTS = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def world(cache):
+    with make_world(small_world_config(), cache_dir=cache) as w:
+        yield w
+
+
+def test_the_curriculum_starts_with_single_objects_then_clutter():
+    c = Curriculum(interactions_per_setup=2)
+    objs = ["a", "b", "c"]
+    plans = [c.plan(objs, i, seed=0) for i in range(7)]
+    assert plans[:3] == [(["a"], True), (["b"], True), (["c"], True)]
+    assert [p[0] for p in plans[3:]] == [objs] * 4
+    assert [p[1] for p in plans[3:]] == [True, False, False, True]  # a fresh setup, two interactions, a fresh setup
+    assert Curriculum(single_object_scenes=0, clutter_objects=2).plan(objs, 0, 0)[0] in (["a", "b"], ["a", "c"], ["b", "c"])
+
+
+def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
+    seen = []
+    collector = oracle_collector(world, settings(2), on_frame=lambda f, tracked, saved: seen.append((f, saved)))
+    summary = collector.run(tmp_path / "ds", ["foam_brick", "tomato_soup_can"], progress=False)
+    views = len(SMALL_POLICY.sweep(world.workspace.centre))
+    assert summary.scenes == 2 and summary.frames == 2 * views - 2 * collector._skipped_views
+    assert summary.images == summary.frames and all(saved for _, saved in seen)
+    assert summary.instances == {"foam_brick": summary.images, "tomato_soup_can": summary.images // 2}
+    scenes = dataset_scenes(tmp_path / "ds")
+    assert [p.name for p in scenes] == ["000000", "000001"]
+    # the labels and camera poses are the ones the loop was given, and the masks are drawn from them
+    cams = read_scene_camera(scenes[1])
+    gt, info = read_scene_gt(scenes[1]), read_scene_gt_info(scenes[1])
+    assert len(gt) == views - collector._skipped_views and all(len(v) == 2 for v in gt.values())
+    frame = seen[-1][0]
+    last = max(gt)
+    assert np.allclose(cams[last]["T_world_cam"], frame.T_base_cam, atol=1e-6)
+    assert all(0 < rec["visib_fract"] <= 1 and rec["px_count_visib"] > 20 for rec in info[last])
+    assert read_mask(scenes[1], last, 0).sum() >= read_mask(scenes[1], last, 0, visible=True).sum() > 0
+    records = read_run_log(tmp_path / "ds")
+    assert [sorted(r.objects) for r in records] == [["foam_brick"], ["foam_brick", "tomato_soup_can"]]
+    assert records[0].initialization["foam_brick"]["accepted"] and records[0].scene_id == 0
+
+
+def test_failing_initialization_calls_for_a_human_and_saves_nothing(world, tmp_path):
+    collector = oracle_collector(world, settings(1), fail=("foam_brick",))
+    summary = collector.run(tmp_path / "ds", ["foam_brick"], progress=False)
+    rec = read_run_log(tmp_path / "ds")[0]
+    assert rec.interventions == collector.settings.max_interventions == summary.interventions
+    assert rec.saved_images == 0 and rec.scene_id is None and "told to fail" in rec.error
+    assert dataset_scenes(tmp_path / "ds") == []
+    # a rearrangement that helps: the second try succeeds
+    collector = oracle_collector(world, settings(1), fail=("foam_brick",), fail_times=1)
+    collector.run(tmp_path / "ds2", ["foam_brick"], progress=False)
+    rec = read_run_log(tmp_path / "ds2")[0]
+    assert rec.interventions == 1 and rec.saved_images > 0
+
+
+def test_bad_settings_are_one_line_errors(world, tmp_path):
+    with pytest.raises(CollectError, match="do not know"):
+        oracle_collector(world, settings(1)).run(tmp_path / "x", ["power_drill"], progress=False)
+    with pytest.raises(ValueError, match="scenes"):
+        settings(0)
+    assert not (tmp_path / "x" / RUN_LOG).exists()
+
+
+def test_a_killed_run_resumes_into_a_valid_dataset(world, tmp_path, cache):
+    out = tmp_path / "ds"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, str(TESTS / "collect_doubles.py"), str(out), "3"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    split = out / "train"
+    deadline = time.monotonic() + 240
+    # wait until scene 0 is finished and scene 1 is being written, then kill without warning
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (split / "000000").is_dir() and any(p.name.endswith(".partial") for p in split.iterdir()):
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stdout.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (split / "000000").is_dir() and not (split / "000001").is_dir()
+    finished_before = json.loads((split / "000000" / "scene_gt.json").read_text())
+
+    summary = oracle_collector(world, settings(3)).run(out, ["foam_brick", "tomato_soup_can"], progress=False)
+    stats = dataset_stats(out)
+    assert [p.name for p in dataset_scenes(out)] == ["000000", "000001", "000002"]
+    assert not any(p.name.endswith(".partial") for p in split.iterdir())
+    assert json.loads((split / "000000" / "scene_gt.json").read_text()) == finished_before  # the finished scene is untouched
+    assert summary.scenes == 3 and stats.scenes == 3 and stats.images == summary.images
+    for scene in dataset_scenes(out):
+        gt = read_scene_gt(scene)
+        assert gt and any(read_mask(scene, i, 0, visible=True).any() for i in gt)  # every file reads; the object is seen
