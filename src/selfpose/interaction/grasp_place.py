@@ -45,7 +45,7 @@ from shapely.geometry import MultiPoint, Polygon, box
 from selfpose.geometry import invert, make_transform, transform_points
 from selfpose.interaction.grasps import Grasp, grasps_in_base
 from selfpose.interaction.planning import TABLE, CartesianSettings, EstimatedObject, MotionPlanner, PlanResult, cartesian_line, densify, time_cartesian, timed_line
-from selfpose.interfaces import Robot, Workspace
+from selfpose.interfaces import Robot, Unreachable, Workspace
 from selfpose.rotations import rot_z
 
 #: the outcomes of a grasp-and-place, "ok" first; a failure is the furthest stage the best grasp reached
@@ -354,7 +354,7 @@ def _check_grasp(robot: Robot, planner: MotionPlanner, target: EstimatedObject, 
     T_pre = along_approach(T_grasp, -s.pregrasp_distance_m)
     try:
         q_pre = robot.inverse_kinematics(T_pre, frame="grasp", q_start=q_now)
-    except Exception:  # the robot's UnreachablePose
+    except Unreachable:
         return "no IK"
     if not scene.is_free(q_pre):
         return "collision"
@@ -402,7 +402,7 @@ def _place_at(robot: Robot, planner: MotionPlanner, choice: GraspChoice, T_place
     T_above = translated(T_grasp, [0.0, 0.0, s.lift_height_m])
     try:
         q_above = robot.inverse_kinematics(T_above, frame="grasp", q_start=q)
-    except Exception:  # the robot's UnreachablePose
+    except Unreachable:
         return None
     lower = cartesian_line(robot, T_above, T_grasp, q_above, s.cartesian)
     if lower is None or not scene.path_is_free(densify(lower, planner.settings.check_step_rad), ignore=(TABLE,)):

@@ -47,7 +47,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation, Slerp
 
 from selfpose.geometry import invert, make_transform
-from selfpose.interfaces import Robot
+from selfpose.interfaces import Robot, Unreachable
 from selfpose.objects.model import ObjectModel
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix
 
@@ -321,8 +321,11 @@ class PlannerSettings:
             solution; RRT* keeps improving until the budget is spent.
         rrtstar_time_s: the budget RRT* spends per attempt (it always spends all of it), seconds.
         attempts: planning attempts before giving up (each a fresh tree).
-        range_rad: the planners' extension step in joint space, radians (0: OMPL's default,
-            a fifth of the space's extent).
+        range_rad: RRTConnect's extension step in joint space, radians (0: OMPL's default,
+            a fifth of the space's extent, about 2.7 rad for the Panda).
+        rrtstar_range_rad: RRT*'s extension step, radians. RRT* checks the motion to every
+            rewiring neighbour, so long steps cost it dearly: at OMPL's default it found a
+            first solution in 1 s on a third of free-space problems, at 0.3 rad on all.
         check_step_rad: joint-space resolution of motion checks, radians (an 0.02 rad step moves
             the hand by at most about 2 cm).
         shortcut: shorten a solution with OMPL's rope shortcutting and vertex reduction (measured:
@@ -341,6 +344,7 @@ class PlannerSettings:
     rrtstar_time_s: float = 1.0
     attempts: int = 2
     range_rad: float = 0.0
+    rrtstar_range_rad: float = 0.3
     check_step_rad: float = 0.02
     shortcut: bool = True
     smooth: bool = False
@@ -451,12 +455,12 @@ class MotionPlanner:
         if s.algorithm == "rrtstar":
             planner = og.RRTstar(info)
             setup.setOptimizationObjective(ob.PathLengthOptimizationObjective(info))
-            budget = s.rrtstar_time_s
+            budget, step = s.rrtstar_time_s, s.rrtstar_range_rad
         else:
             planner = og.RRTConnect(info)
-            budget = s.time_limit_s
-        if s.range_rad > 0:
-            planner.setRange(s.range_rad)
+            budget, step = s.time_limit_s, s.range_rad
+        if step > 0:
+            planner.setRange(step)
         setup.setPlanner(planner)
         setup.solve(budget)
         if not setup.haveExactSolutionPath():
@@ -586,7 +590,7 @@ def cartesian_line(robot: Robot, T_from: np.ndarray, T_to: np.ndarray, q_start: 
         T = make_transform(slerp([s]).as_matrix()[0], (1 - s) * T_from[:3, 3] + s * T_to[:3, 3])
         try:
             q = robot.inverse_kinematics(T, frame=frame, q_start=qs[-1])
-        except Exception:  # the robot's UnreachablePose: this line cannot be followed
+        except Unreachable:  # this line cannot be followed
             return None
         if np.max(np.abs(q - qs[-1])) > settings.max_joint_jump_rad:
             return None
