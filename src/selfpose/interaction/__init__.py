@@ -1,0 +1,1 @@
+"""Interaction (paper III-D): precomputed grasps, pushes, motion planning and grasp-and-place."""
