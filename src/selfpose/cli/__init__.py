@@ -13,6 +13,7 @@ from selfpose.cli.collect import collect
 from selfpose.cli.common import run_guarded
 from selfpose.cli.dataset import app as dataset_app
 from selfpose.cli.demo import demo
+from selfpose.cli.grasps import app as grasps_app
 from selfpose.cli.estimate import estimate
 from selfpose.cli.objects import app as objects_app
 from selfpose.cli.train import app as train_app
@@ -31,6 +32,7 @@ app.add_typer(world_app, name="world")
 app.add_typer(train_app, name="train")
 app.add_typer(codebook_app, name="codebook")
 app.add_typer(dataset_app, name="dataset")
+app.add_typer(grasps_app, name="grasps")
 app.command()(estimate)
 app.command()(collect)
 app.command()(demo)
