@@ -117,7 +117,7 @@ def main() -> None:
         configs[f"RRT* {budget:g} s + shortcut"] = dataclasses.replace(base, algorithm="rrtstar", rrtstar_time_s=budget)
     configs[f"RRT* {args.rrtstar_time[0]:g} s, OMPL's range"] = dataclasses.replace(
         base, algorithm="rrtstar", rrtstar_time_s=args.rrtstar_time[0], rrtstar_range_rad=0.0)
-    configs["RRTConnect, range 0.3 rad"] = dataclasses.replace(base, range_rad=0.3)
+    configs["RRTConnect, OMPL's range"] = dataclasses.replace(base, range_rad=0.0)
     print(f"{'planner':34s} {'solved':>7s} {'median s':>9s} {'p90 s':>7s} {'raw rad':>8s} {'final rad':>9s} {'checks':>7s}")
     for label, settings in configs.items():
         m = measure(planner, pairs, settings)

@@ -116,9 +116,10 @@ def test_planner_goes_around_an_estimated_obstacle_and_every_state_is_free(cache
 
 def test_rrtstar_plans_too(cache):
     with _world(cache) as world:
-        planner = _planner(world, algorithm="rrtstar", rrtstar_time_s=0.5, try_direct=False)
+        # a short free-space problem: the test is that RRT* runs and returns a checked path, not its speed
+        planner = _planner(world, algorithm="rrtstar", rrtstar_time_s=0.5, try_direct=False, attempts=3)
         q_a = np.asarray(READY_JOINTS)
-        q_b = world.robot.inverse_kinematics(make_transform(DOWN, [0.55, 0.15, 0.25]), "grasp")
+        q_b = world.robot.inverse_kinematics(make_transform(DOWN, [0.45, 0.1, 0.35]), "grasp")
         result = planner.plan(q_a, q_b)
         assert result.ok and result.planner == "rrtstar"
         assert result.time_s >= 0.5  # RRT* spends its budget
@@ -154,7 +155,27 @@ def test_grasp_and_place_moves_an_isolated_brick_to_a_free_spot(cache):
         half = GraspPlaceSettings().half_extent_m
         assert np.all(np.abs(T_now[:2, 3] - world.workspace.centre[:2]) <= np.asarray(half) + 0.03)
         assert robot.gripper_width() > 0.07  # let go
-        assert np.abs(robot.joint_positions() - q0).max() < 0.01  # back at the view pose
+        assert result.returned and np.abs(robot.joint_positions() - q0).max() < 0.01  # back at the view pose
+        planner.scene.close()
+
+
+def test_a_grasp_on_a_wrong_estimate_closes_on_nothing_and_says_slipped(cache):
+    with _world(cache) as world:
+        robot = world.robot
+        world.workspace.present(names=["foam_brick"], seed=1)
+        (target,) = _estimates(world)
+        (iid,) = [o.instance_id for o in world.oracle.objects()]
+        # the estimate is 15 cm off, on empty table
+        T_wrong = target.T_base_obj.copy()
+        T_wrong[0, 3] += 0.15 if T_wrong[0, 3] < 0.5 else -0.15
+        wrong = EstimatedObject(target.name, target.model, T_wrong)
+        planner = _planner(world)
+        q0 = robot.joint_positions()
+        result = grasp_and_place(robot, world.workspace, planner, wrong, [_top_down_grasp(target.model)], [], np.random.default_rng(0))
+        assert (result.success, result.reason) == (False, "slipped")
+        assert result.width_m < 0.003 and result.place_pose is None
+        assert np.allclose(world.oracle.T_base_obj(iid), target.T_base_obj, atol=2e-3)  # the real brick was not touched
+        assert result.returned and np.abs(robot.joint_positions() - q0).max() < 0.01
         planner.scene.close()
 
 

@@ -44,7 +44,7 @@ from shapely.geometry import MultiPoint, Polygon, box
 
 from selfpose.geometry import invert, make_transform, transform_points
 from selfpose.interaction.grasps import Grasp, grasps_in_base
-from selfpose.interaction.planning import TABLE, CartesianSettings, EstimatedObject, MotionPlanner, PlanResult, cartesian_line, densify, time_cartesian, timed_line
+from selfpose.interaction.planning import OPEN_WIDTH_M, TABLE, CartesianSettings, EstimatedObject, MotionPlanner, PlanResult, cartesian_line, densify, time_cartesian, timed_line
 from selfpose.interfaces import Robot, Unreachable, Workspace
 from selfpose.rotations import rot_z
 
@@ -112,6 +112,7 @@ class InteractionResult:
         rejected: how many grasp candidates failed at each stage (``"no IK"``, ``"collision"``, ...).
         rotated_rad: the in-hand turn of the last joint that was executed, radians.
         width_m: gripper width after closing, metres (NaN if it never closed).
+        returned: True when the arm got back to the view pose (a path home was found).
     """
 
     success: bool
@@ -122,6 +123,7 @@ class InteractionResult:
     rejected: dict[str, int] = field(default_factory=dict)
     rotated_rad: float = 0.0
     width_m: float = float("nan")
+    returned: bool = False
 
 
 @dataclass
@@ -217,7 +219,7 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
         return InteractionResult(success, reason, times, **kw)
 
     scene.detach()
-    scene.set_fingers(np.inf)
+    scene.set_fingers(OPEN_WIDTH_M)
     scene.set_objects([*others, target])
     choice, rejected = choose_grasp(robot, planner, target, grasps, settings, times)
     if choice is None:
@@ -237,9 +239,9 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
     if width < s.held_width_m:
         robot.gripper_open()
         robot.execute_trajectory(time_cartesian(choice.approach[::-1], s.pregrasp_distance_m, ps, s.cartesian), ps.dt_s)
-        _return(robot, planner, q_home, times)
         times["execute"] += time.perf_counter() - t
         scene.set_objects([*others, target])
+        kw["returned"] = _return(robot, planner, q_home, times)
         return done(False, "slipped", **kw)
     robot.execute_trajectory(time_cartesian(choice.lift, s.lift_height_m, ps, s.cartesian), ps.dt_s)
     times["execute"] += time.perf_counter() - t
@@ -248,8 +250,9 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
     scene.attach(target.model, choice.T_grasp_obj)
     if robot.gripper_width() < s.held_width_m:
         scene.detach()
+        scene.set_fingers(OPEN_WIDTH_M)
         robot.gripper_open()
-        _return(robot, planner, q_home, times)
+        kw["returned"] = _return(robot, planner, q_home, times)
         return done(False, "slipped", **kw)
 
     # -- show the other side --------------------------------------------------------------
@@ -270,13 +273,16 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
     if placed_off:  # put it back where it came from: that spot was free and is reachable
         found = _return_spot(robot, planner, target, choice, q, settings)
     if found is None:
-        # nowhere to go: lower it where the lift began, straight down, and let go
+        # nowhere to go: turn back, lower it where the lift began, straight down, and let go
+        if turned:
+            robot.execute_trajectory(timed_line(robot.joint_positions(), choice.lift[-1], ps), ps.dt_s)
         robot.execute_trajectory(time_cartesian(choice.lift[::-1], s.lift_height_m, ps, s.cartesian), ps.dt_s)
         robot.gripper_open()
         scene.detach()
         robot.execute_trajectory(time_cartesian(choice.lift, s.lift_height_m, ps, s.cartesian), ps.dt_s)
-        _return(robot, planner, q_home, times)
+        scene.set_fingers(OPEN_WIDTH_M)
         scene.set_objects([*others, target])
+        kw["returned"] = _return(robot, planner, q_home, times)
         return done(False, "placed off", **kw)
     T_place, plan, lower = found
     times["plan"] += plan.time_s
@@ -289,12 +295,12 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
     robot.execute_trajectory(time_cartesian(lower, s.lift_height_m, ps, s.cartesian), ps.dt_s)
     robot.gripper_open()
     scene.detach()
-    scene.set_fingers(np.inf)
+    scene.set_fingers(OPEN_WIDTH_M)
     placed = EstimatedObject(target.name, target.model, T_place)
     scene.set_objects([*others, placed])
     robot.execute_trajectory(time_cartesian(lower[::-1], s.lift_height_m, ps, s.cartesian), ps.dt_s)
     times["execute"] += time.perf_counter() - t
-    _return(robot, planner, q_home, times)
+    kw["returned"] = _return(robot, planner, q_home, times)
     return done(reason == "ok", reason, place_pose=T_place, **kw)
 
 
@@ -442,12 +448,13 @@ def _return_spot(robot: Robot, planner: MotionPlanner, target: EstimatedObject, 
     return None if found is None else (T_place, *found)
 
 
-def _return(robot: Robot, planner: MotionPlanner, q_home: np.ndarray, times: dict[str, float]) -> None:
-    """Plan back to the view pose and go there (straight in joint space when no path is found)."""
-    q = robot.joint_positions()
-    plan = planner.plan(q, q_home)
+def _return(robot: Robot, planner: MotionPlanner, q_home: np.ndarray, times: dict[str, float]) -> bool:
+    """Plan back to the view pose and go there; False (and the arm stays) when no path is found."""
+    plan = planner.plan(robot.joint_positions(), q_home)
     times["plan"] += plan.time_s
+    if not plan.ok:
+        return False
     t = time.perf_counter()
-    if plan.ok:
-        robot.execute_trajectory(plan.path, plan.dt)
+    robot.execute_trajectory(plan.path, plan.dt)
     times["execute"] += time.perf_counter() - t
+    return True

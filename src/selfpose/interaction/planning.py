@@ -19,22 +19,35 @@ nanobind bindings) and returns a time-parametrized trajectory for
 way points every ``dt_s`` seconds under a trapezoidal speed profile that keeps
 every joint below ``joint_speed_rad_s``, every state checked free.
 
-Why RRTConnect by default: ``benchmarks/bench_planning.py`` runs both planners
-on the same 20 start/goal pairs around the table with four objects (2-core CPU,
-Python validity checks; see its output for the figures). RRTConnect with OMPL's
-shortcutting and B-spline smoothing solved all of them with a median of tens of
-milliseconds, while RRT* spends its whole time budget by design (it keeps
-rewiring towards the optimum) and, at a one-second budget, still returned
-longer paths before the same simplification. After simplification both give
-paths of similar length, so the bidirectional planner's speed wins. RRT* (what
-the paper runs through MoveIt) stays one setting away: ``PlannerSettings(algorithm="rrtstar")``.
+Why RRTConnect by default: ``benchmarks/bench_planning.py`` runs both on the same
+20 start/goal pairs among four objects on the table, every straight joint-space
+segment blocked (2-core CPU shared with a training job, Python validity checks
+at about 0.25 ms each). Measured, one attempt per pair:
+
+==============================  ======  ========  =======  ===============
+planner                         solved  median s  p90 s    final path rad
+==============================  ======  ========  =======  ===============
+RRTConnect 0.3 rad + shortcut   100 %   0.24      0.45     2.11
+same + B-spline smoothing       100 %   0.42      0.88     2.15
+RRT* 1 s, 0.3 rad + shortcut    85 %    1.12      1.25     2.00
+RRT* 3 s, 0.3 rad + shortcut    95 %    3.17      3.35     2.12
+RRT* 1 s, OMPL's range          35 %    1.07      1.27     3.09
+==============================  ======  ========  =======  ===============
+
+(An earlier run of the same script: RRTConnect 100 % at 0.33 / 0.58 s, RRT* 1 s
+40 %, 3 s 80 %: the RRT* rates swing with the machine's load, RRTConnect's do not.)
+RRT* spends its whole budget by design (it keeps rewiring towards the optimum),
+yet after the same shortcutting its paths are no shorter than RRTConnect's,
+which solves every pair in a fraction of the time. So RRTConnect is the default;
+RRT* (what the paper runs through MoveIt) is one setting away:
+``PlannerSettings(algorithm="rrtstar")``.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +74,9 @@ HAND_PARTS = (HAND_LINK, *FINGER_JOINTS)
 #: link pairs that touch in every configuration without being parent and child in the URDF
 #: (link7 and the hand meet through the massless panda_link8; the two fingers meet when closed).
 ALWAYS_TOUCHING = frozenset({(LINK7, HAND_LINK), (HAND_LINK, LINK7), (9, 10), (10, 9)})
-#: finger travel of one finger when the gripper is open, metres.
+#: finger travel of one finger when the gripper is open, metres, and the opening between both.
 FINGER_OPEN_M = 0.04
+OPEN_WIDTH_M = 2 * FINGER_OPEN_M
 
 #: the name that, in ``ignore``, lets a held object touch the table
 TABLE = "table"
@@ -322,7 +336,8 @@ class PlannerSettings:
         rrtstar_time_s: the budget RRT* spends per attempt (it always spends all of it), seconds.
         attempts: planning attempts before giving up (each a fresh tree).
         range_rad: RRTConnect's extension step in joint space, radians (0: OMPL's default,
-            a fifth of the space's extent, about 2.7 rad for the Panda).
+            a fifth of the space's extent, about 2.7 rad for the Panda; 0.3 rad measured faster,
+            with shorter paths).
         rrtstar_range_rad: RRT*'s extension step, radians. RRT* checks the motion to every
             rewiring neighbour, so long steps cost it dearly: at OMPL's default it found a
             first solution in 1 s on a third of free-space problems, at 0.3 rad on all.
@@ -343,7 +358,7 @@ class PlannerSettings:
     time_limit_s: float = 5.0
     rrtstar_time_s: float = 1.0
     attempts: int = 2
-    range_rad: float = 0.0
+    range_rad: float = 0.3
     rrtstar_range_rad: float = 0.3
     check_step_rad: float = 0.02
     shortcut: bool = True
@@ -383,7 +398,6 @@ class PlanResult:
     length_rad: float = float("nan")
     raw_length_rad: float = float("nan")
     planner: str = ""
-    details: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -406,6 +420,7 @@ class MotionPlanner:
         lo, hi = (np.asarray(x, dtype=np.float64) for x in limits)
         self.lower = lo + settings.joint_margin_rad
         self.upper = hi - settings.joint_margin_rad
+        # OMPL logs every solve at INFO level (its log level is process-wide)
         ou.setLogLevel(ou.LOG_WARN)
 
     def plan(self, q_start: Sequence[float], q_goal: Sequence[float], ignore: Sequence[str] = (),
