@@ -179,6 +179,24 @@ def test_a_grasp_on_a_wrong_estimate_closes_on_nothing_and_says_slipped(cache):
         planner.scene.close()
 
 
+def test_grasp_and_place_in_clutter_leaves_the_others_where_they_were(cache):
+    with _world(cache, seed=1) as world:
+        world.workspace.present(names=["tomato_soup_can", "cracker_box", "mustard_bottle", "foam_brick"], seed=1)
+        estimates = _estimates(world)
+        ids = {o.name: o.instance_id for o in world.oracle.objects()}
+        (target,) = [e for e in estimates if e.name == "tomato_soup_can"]
+        others = [e for e in estimates if e is not target]
+        planner = _planner(world)
+        result = grasp_and_place(world.robot, world.workspace, planner, target, object_grasps(target.model, count=100, cache_dir=cache),
+                                 others, np.random.default_rng(1))
+        assert result.success, (result.reason, result.rejected)
+        T_now = world.oracle.T_base_obj(ids["tomato_soup_can"])
+        assert np.linalg.norm(T_now[:2, 3] - result.place_pose[:2, 3]) < 0.03
+        for o in others:  # the arm and the carried can touched none of them
+            assert np.abs(world.oracle.T_base_obj(ids[o.name])[:3, 3] - o.T_base_obj[:3, 3]).max() < 0.005, o.name
+        planner.scene.close()
+
+
 def test_a_grasp_whose_only_approach_collides_is_rejected_before_the_arm_moves(cache):
     with _world(cache) as world:
         robot = world.robot

@@ -74,7 +74,8 @@ class GraspPlaceSettings:
             other side); 0 skips it.
         half_extent_m: (x, y) half sizes of the area around ``Workspace.centre`` to place in, metres.
         place_gap_m: least gap between the placed object's footprint and the others', metres.
-        place_tries: random place spots tried.
+        spot_draws: random place spots drawn and checked against the footprints (cheap).
+        place_tries: spots with free footprints then checked by IK, collisions and planning.
         place_yaw_rad: the placed object turns about the vertical by a random angle up to this, radians.
         release_height_m: the object's lowest point above the table when the fingers open, metres.
         view_joints: (7,) radians to return to at the end; None returns to where the arm started.
@@ -90,9 +91,10 @@ class GraspPlaceSettings:
     held_width_m: float = 0.003
     grasp_force_n: float | None = None
     rotate_rad: float = np.pi / 2
-    half_extent_m: tuple[float, float] = (0.15, 0.20)
+    half_extent_m: tuple[float, float] = (0.17, 0.24)
     place_gap_m: float = 0.02
-    place_tries: int = 30
+    spot_draws: int = 500
+    place_tries: int = 10
     place_yaw_rad: float = np.pi / 2
     release_height_m: float = 0.005
     view_joints: tuple[float, ...] | None = None
@@ -426,7 +428,8 @@ def _find_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, targ
     hx, hy = s.half_extent_m
     area = box(cx - hx, cy - hy, cx + hx, cy + hy)
     taken = [footprint(scene.hull(o.model), o.T_base_obj).buffer(s.place_gap_m) for o in others]
-    for _ in range(s.place_tries):
+    tries = 0
+    for _ in range(s.spot_draws):
         xy = rng.uniform([cx - hx, cy - hy], [cx + hx, cy + hy])
         yaw = rng.uniform(-s.place_yaw_rad, s.place_yaw_rad)
         T_place = place_pose(hull, target.T_base_obj, xy, yaw, s.release_height_m)
@@ -436,6 +439,9 @@ def _find_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, targ
         found = _place_at(robot, planner, choice, T_place, q, s)
         if found is not None:
             return (T_place, *found)
+        tries += 1
+        if tries >= s.place_tries:
+            break
     return None
 
 
