@@ -66,6 +66,7 @@ class FilterSettings:
     depth_sigma_m: float = 0.01  # width of the depth likelihood (mean |Δ depth|)
     depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
     depth_top_k: int = 8  # rotations per particle whose depth is compared
+    encoder_bf16: bool = False  # encode RoIs under bfloat16 autocast, channels-last (AMX/AVX-512 CPUs; see docs/collection.md)
     global_particles: int = 900  # global initialization: particles spread over the image
     global_steps: int = 6
     seed: int = 0
@@ -100,7 +101,7 @@ class PoseRBPF:
     ):
         if settings.use_depth and depth_codebook is None:
             raise ValueError("the RGB-D filter needs a depth codebook")
-        self.net = net
+        self.net = net.to(memory_format=torch.channels_last) if settings.encoder_bf16 else net
         self.codebook = codebook
         self.camera = camera
         self.settings = settings
@@ -220,7 +221,7 @@ class PoseRBPF:
         if len(self.uvz) == 0:
             raise RuntimeError("initialize the particles first (init_around or init_global)")
         rois, masks = self._rois(rgb, depth, K, mask)
-        codes = self.net.encode(roi_tensor(rois))
+        codes = self._encode(rois)
         sim = codes @ self._codes.T  # (N, G) cosine similarities
         self.last_score = float(sim.max())
         lik = self._likelihood(sim)
@@ -260,6 +261,15 @@ class PoseRBPF:
         rois = cam.crop_many(rgb, K, self.uvz)
         rois[~m] = 0
         return rois, m
+
+    def _encode(self, rois: np.ndarray) -> torch.Tensor:
+        """Unit codes (N, D) float32 of RoIs (N, S, S, 3) uint8."""
+        x = roi_tensor(rois)
+        if not self.settings.encoder_bf16:
+            return self.net.encode(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            codes = self.net.encode(x.contiguous(memory_format=torch.channels_last)).float()
+        return torch.nn.functional.normalize(codes, dim=1)
 
     def _likelihood(self, sim: torch.Tensor) -> torch.Tensor:
         """exp(−½ ((1 − s/s_max)/σ)²) for similarities (N, G), computed in place (``sim`` is consumed)."""
