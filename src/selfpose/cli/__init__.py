@@ -13,8 +13,8 @@ from selfpose.cli.collect import collect
 from selfpose.cli.common import run_guarded
 from selfpose.cli.dataset import app as dataset_app
 from selfpose.cli.demo import demo
-from selfpose.cli.grasps import app as grasps_app
 from selfpose.cli.estimate import estimate
+from selfpose.cli.grasps import app as grasps_app
 from selfpose.cli.objects import app as objects_app
 from selfpose.cli.train import app as train_app
 from selfpose.cli.train import codebook_app
