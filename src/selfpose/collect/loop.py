@@ -115,6 +115,7 @@ class SceneRecord:
     times: dict[str, float]
     interaction: dict | None = None
     error: str = ""
+    failed_tries: list[dict[str, str]] = field(default_factory=list)  # per initialization that called for a person: object → reason
 
 
 @dataclass
@@ -311,6 +312,7 @@ class Collector:
                 self._last_poses = (poses, frame.T_base_cam)
                 return poses, frame
             # a person shuffles the table for the robot, as in the paper
+            record.failed_tries.append({p.name: p.verdict.reason for p in poses if not p.accepted})
             record.interventions += 1
             self.workspace.rearrange(seed=s.seed * 7919 + record.index * 31 + record.interventions)
 

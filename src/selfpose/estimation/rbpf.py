@@ -114,6 +114,7 @@ class PoseRBPF:
         self.rotations = torch.zeros(0, self.grid.size)
         self.weights = np.zeros(0)
         self.last_score = 0.0
+        self._copies: np.ndarray | None = None  # after an unblurred resampling: each particle's parent index
 
     # -- initial particles ------------------------------------------------------------------------
 
@@ -167,6 +168,7 @@ class PoseRBPF:
         angle = rotation_angle(self.grid.all_rotations, R_roi[None])
         dist = torch.from_numpy(np.exp(-0.5 * (angle / sigma) ** 2).astype(np.float32))
         self.rotations = (dist / dist.sum()).expand(n, -1).clone()
+        self._copies = np.zeros(n, dtype=np.int64)  # one distribution for all
 
     def move(self, T_new_old: np.ndarray, K: np.ndarray, translation_noise_m: float, rotation_noise_rad: float) -> None:
         """Motion update for a camera that moved by ``T_new_old`` (4, 4) (old camera frame → new one, from forward kinematics).
@@ -189,7 +191,14 @@ class PoseRBPF:
         u1, v1 = (K @ mean_new)[:2] / mean_new[2]
         delta_roi = ray_rotation(K, u1, v1).T @ dR @ ray_rotation(K, u0, v0)
         passes, side = blur_for_sigma(rotation_noise_rad, self.grid.step)
-        self.rotations = smooth_rotations(grid_shift(self.grid, delta_roi).apply(self.rotations), self.grid.shape, passes, side)
+        shift = grid_shift(self.grid, delta_roi)
+        if self._copies is not None:
+            parents, first, rows = np.unique(self._copies, return_index=True, return_inverse=True)
+            moved = smooth_rotations(shift.apply(self.rotations[torch.from_numpy(first)]), self.grid.shape, passes, side)
+            self.rotations = moved[torch.from_numpy(rows)]
+        else:
+            self.rotations = smooth_rotations(shift.apply(self.rotations), self.grid.shape, passes, side)
+        self._copies = None
         t_new = t_old @ dR.T + dt + self.rng.normal(0.0, translation_noise_m, t_old.shape)
         z = np.maximum(t_new[:, 2], 0.05)
         uv = (t_new @ K.T)[:, :2] / z[:, None]
@@ -204,6 +213,7 @@ class PoseRBPF:
         self.uvz = np.column_stack([(t @ K.T)[:, :2] / z[:, None], z])
 
     def _reset(self, uvz: np.ndarray) -> None:
+        self._copies = None
         self.uvz = uvz
         self.rotations = torch.full((len(uvz), self.grid.size), 1.0 / self.grid.size)
         self.weights = np.full(len(uvz), 1.0 / len(uvz))
@@ -237,6 +247,7 @@ class PoseRBPF:
         total = weights.sum()
         self.weights = weights / total if total > 0 and np.isfinite(total) else np.full(len(weights), 1.0 / len(weights))
         self.rotations = post
+        self._copies = None
         estimate = self.estimate(K)
         if resample:
             self._resample()
@@ -340,6 +351,8 @@ class PoseRBPF:
         rot = self.rotations[torch.from_numpy(idx)]
         self.rotations = smooth_rotations(rot, self.grid.shape, s.rotation_blur_passes)
         self.weights = np.full(n, 1.0 / n)
+        # unblurred, particles with one parent share one distribution: the motion update works on the parents only
+        self._copies = idx if s.rotation_blur_passes == 0 else None
 
 
 def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: int = 1, side: float = 0.25) -> torch.Tensor:
@@ -350,6 +363,8 @@ def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: in
     Azimuth and in-plane rotation wrap around; elevation is clamped at the poles.
     Each distribution still sums to 1. (A separable conv3d did the same 20× slower on the CPU.)
     """
+    if passes == 0:
+        return dist
     n = dist.shape[0]
     v = dist.reshape(n, *shape)
     for _ in range(passes):

@@ -51,6 +51,7 @@ class TrackSettings:
     filter_step: bool = True  # False: forward kinematics alone (no image), for measuring drift
     verify: bool = True  # refine and evaluate every frame (the collection loop needs it; speed benchmarks may not)
     follow_refinement: bool = True  # an accepted refinement moves the particles by its correction
+    encoder_bf16: bool = False  # RoIs encoded under bfloat16 autocast (see FilterSettings.encoder_bf16)
 
 
 @dataclass
@@ -91,7 +92,8 @@ class PoseTracker:
         self.seed = seed
         self.tracks: dict[str, Track] = {}
         self._T_base_cam: np.ndarray | None = None
-        self._filter_settings = replace(initializer.settings.filter, particles=settings.particles)
+        # ΣR is the rotation noise between frames: no extra blur at resampling (that one is for steps on one image)
+        self._filter_settings = replace(initializer.settings.filter, particles=settings.particles, rotation_blur_passes=0, encoder_bf16=settings.encoder_bf16)
         self._starts = 0
 
     def start(self, poses: Sequence[ObjectPose], K: np.ndarray, T_base_cam: np.ndarray) -> None:
