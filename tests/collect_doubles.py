@@ -40,7 +40,7 @@ class OracleInitializer:
         self.fail_times = fail_times
         self.calls = 0
 
-    def __call__(self, rgb, depth, K, names):
+    def __call__(self, rgb, depth, K, names, hints=None):
         self.calls += 1
         truth = _truth(self.world, names)
         out = []
@@ -62,7 +62,7 @@ class OracleTracker:
     def start(self, poses, K, T_base_cam):
         self.tracks = {p.name: Track(p.name, None, p) for p in poses}
 
-    def update(self, rgb, depth, K, T_base_cam):
+    def update(self, rgb, depth, K, T_base_cam, hints=None):
         truth = _truth(self.world, self.tracks)
         poses = {n: ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
         for n, p in poses.items():

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from selfpose.collect.interaction import Interactor
+from selfpose.collect.tabletop import TabletopSettings, above_table
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
 from selfpose.data.bop_writer import BopWriter
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
@@ -88,6 +89,8 @@ class CollectSettings:
     track: TrackSettings = TrackSettings()
     max_interventions: int = 2  # rearrangements per scene when initialization keeps failing
     interaction: str = "alternate"  # "push", "grasp", "alternate" (grasp, push, grasp, ...) or "none"
+    single_object_hints: bool = True  # one object on the table: its pixels from depth where segmentation finds nothing
+    tabletop: TabletopSettings = TabletopSettings()
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -301,7 +304,7 @@ class Collector:
         while True:
             frame = self._look(standard[0], times)
             t0 = time.perf_counter()
-            poses = self.initializer(frame.rgb, frame.depth, frame.K, names)
+            poses = self.initializer(frame.rgb, frame.depth, frame.K, names, hints=self._hints(names, frame))
             times["initialization"] += time.perf_counter() - t0
             record.initialization = {
                 p.name: {"accepted": p.accepted, "method": p.method, "attempts": p.attempts, "s": _num(p.verdict.similarity),
@@ -325,7 +328,7 @@ class Collector:
                 bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
                 frame = self._look(view, times)
                 t0 = time.perf_counter()
-                tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam)
+                tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame))
                 times["tracking"] += time.perf_counter() - t0
                 record.frames += 1
                 record.reinitializations += len(tracked.reinitialized)
@@ -347,6 +350,12 @@ class Collector:
                 record.scene_id = scene_id
             else:
                 scene.abort()
+
+    def _hints(self, names: list[str], frame: Frame) -> dict[str, np.ndarray] | None:
+        """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing."""
+        if len(names) != 1 or not self.settings.single_object_hints:
+            return None
+        return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.settings.tabletop)}
 
     def _estimates(self) -> dict[str, np.ndarray | None]:
         """Each object's latest pose in the base frame (None where it has none): what the interaction may use."""

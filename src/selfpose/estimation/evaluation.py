@@ -52,6 +52,10 @@ class GateSettings:
     depth_error_over: str = "both"  # e over predicted ∩ rendered pixels ("both") or all rendered pixels ("rendered")
     max_intersection: float = 0.10  # share of an object's volume deeper than ``intersection_depth_m`` inside another
     intersection_depth_m: float = 0.01
+    # shape and depth vouch where colour cannot judge: an object with no segmentation class, seen alone
+    # (its pixels known from depth), passes on e ≤ e* and the silhouette's IoU with those pixels (see depth_vouch)
+    depth_vouch: bool = True
+    vouch_min_iou: float = 0.7
 
 
 @dataclass
@@ -115,6 +119,27 @@ def evaluate_pose(
     if not error <= settings.max_depth_error_m:
         return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm")
     return Verdict(True, s, error, points)
+
+
+def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.ndarray, settings: GateSettings = GateSettings()) -> Verdict:
+    """Accept a pose that failed only on colour when shape and depth vouch for it.
+
+    For an object whose appearance the auto-encoder cannot judge (the segmentation has
+    no class for it, so its pixels come from elsewhere: ``known_pixels`` (H, W) bool,
+    everything above the table in a single-object scene): the verdict's depth error
+    must pass (e ≤ e*, enough points) and the rendered silhouette ``rendered_mask``
+    (H, W) bool must cover the known pixels with IoU ≥ ``vouch_min_iou``. A pose that
+    failed for any other reason keeps its verdict. The reason of an accepted one says
+    it was vouched for ("vouched: ...").
+    """
+    v = verdict
+    if v.accepted or not v.reason.startswith("similarity") or not (v.depth_error_m <= settings.max_depth_error_m) or v.points < settings.min_points:
+        return v
+    union = int((rendered_mask | known_pixels).sum())
+    iou = float((rendered_mask & known_pixels).sum() / union) if union else 0.0
+    if iou < settings.vouch_min_iou:
+        return Verdict(False, v.similarity, v.depth_error_m, v.points, f"{v.reason}; silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g}")
+    return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})")
 
 
 def interior_points(sdf, max_points: int = 2000) -> np.ndarray:

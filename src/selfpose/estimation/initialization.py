@@ -21,13 +21,13 @@ and the time spent per stage.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import combinations
 
 import numpy as np
 
-from selfpose.estimation.evaluation import GateSettings, Verdict, evaluate_pose, interior_points, intersection_share
+from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch, evaluate_pose, interior_points, intersection_share
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
 from selfpose.estimation.refine import RefineSettings, refine_pose
 from selfpose.estimation.sdf import cached_sdf
@@ -131,12 +131,16 @@ class PoseInitializer:
         K: np.ndarray,
         names: Sequence[str],
         progress: Callable[[str, str], None] | None = None,
+        hints: Mapping[str, np.ndarray] | None = None,
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
         Raises ValueError (one line) for an object these networks do not know or a
         malformed frame; everything else ends as a failed verdict with its reason.
-        ``progress(name, message)`` is called as objects are handled.
+        ``progress(name, message)`` is called as objects are handled. ``hints`` maps
+        names to (H, W) bool pixels known by other means to be the object's (the
+        collection loop's single-object scenes: everything above the table); a hint
+        stands in where the segmentation finds nothing of the object.
         """
         rgb, depth, K = _check_frame(rgb, depth, K)
         names = list(names)
@@ -154,7 +158,7 @@ class PoseInitializer:
             return list(results.values())
 
         t0 = time.perf_counter()
-        seg, masks = self.segment(rgb, depth, names)
+        seg, masks = self.segment(rgb, depth, names, hints)
         t_seg = (time.perf_counter() - t0) / len(names)
         for r in results.values():
             r.times["segmentation"] = t_seg
@@ -170,7 +174,7 @@ class PoseInitializer:
                 say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}")
                 r.method = "global" if global_search else "detection"
                 try:
-                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts)
+                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=names)
                     r.T_filter = r.T_cam_obj
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
@@ -195,10 +199,17 @@ class PoseInitializer:
             self._refine(names, results, rgb, depth, K, masks)
         self._evaluate(names, results, rgb, depth, K, masks)
 
-    def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str]) -> tuple[FrameSegmentation, dict]:
-        """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None)."""
+    def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
+        """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None).
+
+        Where the segmentation finds nothing of an object, its hint (if any) is its mask.
+        """
         seg = self.detector(rgb, depth)
-        return seg, {n: self._object_mask(seg, n) for n in names}
+        masks = {n: self._object_mask(seg, n) for n in names}
+        for n, hint in (hints or {}).items():
+            if n in masks and masks[n][1] is None and hint is not None and hint.sum() >= self.settings.min_class_pixels:
+                masks[n] = (None, np.asarray(hint, dtype=bool))
+        return seg, masks
 
     def _object_mask(self, seg: FrameSegmentation, name: str):
         """(best detection or None, mask (H, W) bool or None) of ``name``'s class."""
@@ -210,16 +221,19 @@ class PoseInitializer:
         cls = seg.labels == label
         return None, (cls if cls.sum() >= self.settings.min_class_pixels else None)
 
-    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int):
+    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = ()):
         f = self.make_filter(name, seed=self.settings.filter.seed * 1000 + seed)
         s = self.settings.filter
         if global_search:
             if mask is not None:
                 candidates = mask
-            else:  # nothing of its class: anywhere no other object was detected
+            else:  # nothing of its class: anywhere no other object on the table was detected
+                # (a detection of a class not on the table is this object or another mistaken for it)
+                on_table = {self.perception.label(n) for n in present if n != name}
                 claimed = np.zeros(depth.shape, bool)
                 for d in seg.detections:
-                    claimed |= d.mask
+                    if d.label in on_table:
+                        claimed |= d.mask
                 candidates = ~claimed
             f.init_global(depth, candidates)
             est = f.run(rgb, depth, K, mask, steps=s.global_steps)
@@ -269,8 +283,12 @@ class PoseInitializer:
     def _evaluate(self, pending, results, rgb, depth, K, masks) -> None:
         p = self.perception
 
+        g = self.settings.gate
+
         def evaluate(n, r, predicted, visible, out):
-            r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), self.settings.gate)
+            r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), g)
+            if g.depth_vouch and not r.verdict.accepted and p.label(n) == p.UNSEGMENTED and masks[n][1] is not None:
+                r.verdict = depth_vouch(r.verdict, visible, masks[n][1], g)
 
         self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
         self._reject_intersections(pending, results)

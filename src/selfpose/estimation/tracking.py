@@ -119,8 +119,11 @@ class PoseTracker:
     def names(self) -> list[str]:
         return list(self.tracks)
 
-    def update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray) -> TrackedFrame:
-        """Track every object into a new frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)) taken at ``T_base_cam`` (4, 4)."""
+    def update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, hints: dict[str, np.ndarray] | None = None) -> TrackedFrame:
+        """Track every object into a new frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)) taken at ``T_base_cam`` (4, 4).
+
+        ``hints``: per name, pixels known to be the object's where segmentation finds nothing (see PoseInitializer).
+        """
         if self._T_base_cam is None:
             raise RuntimeError("start the tracker from initialized poses first")
         s, init = self.settings, self.initializer
@@ -137,7 +140,7 @@ class PoseTracker:
         out.times["motion"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        masks = init.segment(rgb, depth, names)[1] if (s.filter_step or s.verify) else dict.fromkeys(names, (None, None))
+        masks = init.segment(rgb, depth, names, hints)[1] if (s.filter_step or s.verify) else dict.fromkeys(names, (None, None))
         out.times["segmentation"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -169,16 +172,16 @@ class PoseTracker:
             tr.pose = results[n]
             tr.failures = 0 if results[n].accepted else tr.failures + 1
         if s.verify:
-            self._reinitialize(out, results, rgb, depth, K)
+            self._reinitialize(out, results, rgb, depth, K, hints)
         out.poses = results
         return out
 
-    def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K) -> None:
+    def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None) -> None:
         lost = [n for n, tr in self.tracks.items() if tr.failures >= self.settings.lost_after]
         if not lost:
             return
         t0 = time.perf_counter()
-        fresh = self.initializer(rgb, depth, K, lost)
+        fresh = self.initializer(rgb, depth, K, lost, hints=hints)
         for p in fresh:
             self.tracks[p.name] = self._new_track(p, K, self.tracks[p.name].reinitializations + 1)
             results[p.name] = p

@@ -12,7 +12,7 @@ training. ``selfpose.train.perception.load_perception`` finds a profile's files.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,11 +48,24 @@ class PerceptionModels:
     masked_rois: bool = True  # the auto-encoders take RoIs masked by the object's segmentation
     provenance: dict[str, dict[str, Any]] = field(default_factory=dict)
 
+    #: the label of an object that has an auto-encoder but no segmentation class: no pixel carries it
+    UNSEGMENTED = -1
+
     def label(self, name: str) -> int:
-        """Segmentation label (≥ 1) of object ``name``; ValueError for an object these networks do not know."""
-        if name not in self.classes:
-            raise ValueError(f"unknown object {name!r}: these networks know {', '.join(self.classes)}")
-        return self.classes.index(name) + 1
+        """Segmentation label (≥ 1) of object ``name``, :attr:`UNSEGMENTED` for an object with an auto-encoder only.
+
+        ValueError for an object these networks do not know at all.
+        """
+        if name in self.classes:
+            return self.classes.index(name) + 1
+        if name in self.autoencoders and name in self.codebooks and name in self.models:
+            return self.UNSEGMENTED  # found by global initialization only
+        known = [*self.classes, *(n for n in self.autoencoders if n not in self.classes)]
+        raise ValueError(f"unknown object {name!r}: these networks know {', '.join(known)}")
+
+    def with_objects(self, models: dict[str, ObjectModel], autoencoders: dict[str, Autoencoder], codebooks: dict[str, Codebook]) -> PerceptionModels:
+        """These networks plus objects the segmentation was not trained on (auto-encoder and codebook each)."""
+        return replace(self, models={**self.models, **models}, autoencoders={**self.autoencoders, **autoencoders}, codebooks={**self.codebooks, **codebooks})
 
     def roi_camera(self, name: str) -> RoiCamera:
         """The RoI camera of ``name``'s auto-encoder and codebook."""

@@ -1,0 +1,47 @@
+"""What depth alone says is on the table: the pixels whose points stand above the table top near the workspace.
+
+The robot knows its table (the plane z = 0 of the base frame), where the
+workspace is, and where its camera is (forward kinematics), so it can find
+what stands on the table without any network. With one object on the table
+those pixels are the object's: the collection loop hands them to pose
+initialization as a hint where the segmentation finds nothing (an object the
+synthetic networks cannot see), and the gate lets that object's silhouette and
+depth vouch for a pose where colour cannot judge (see
+:func:`selfpose.estimation.evaluation.depth_vouch`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from selfpose.geometry import backproject, transform_points
+
+
+@dataclass(frozen=True)
+class TabletopSettings:
+    half_extent_m: tuple[float, float] = (0.3, 0.35)  # around the workspace centre: objects put out, pushed or rolled a little
+    min_height_m: float = 0.01  # above the table: clear of depth noise and the camera pose's error (≈ 5 mm)
+    max_height_m: float = 0.35
+    min_pixels: int = 40  # smaller blobs are noise
+
+
+def above_table(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], settings: TabletopSettings = TabletopSettings()) -> np.ndarray:
+    """(H, W) bool: pixels of ``depth`` (H, W) metres (0 = none) whose points stand on the table near ``centre`` (3,).
+
+    ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's. Blobs under ``min_pixels``
+    are dropped.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    base = transform_points(T_base_cam, backproject(depth, K).reshape(-1, 3)).reshape(*depth.shape, 3)
+    c = np.asarray(centre, dtype=np.float64)
+    hx, hy = settings.half_extent_m
+    mask = ((depth > 0) & (np.abs(base[..., 0] - c[0]) <= hx) & (np.abs(base[..., 1] - c[1]) <= hy)
+            & (base[..., 2] >= settings.min_height_m) & (base[..., 2] <= settings.max_height_m))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= settings.min_pixels
+    return keep[labels]
