@@ -316,3 +316,27 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
             assert err < 0.02, f"frame {i}, {n}: ADD-S {err * 1000:.1f} mm"
         assert out.times["filter"] > 0 and out.times["motion"] > 0
     assert saved >= 4  # most frames verified for both objects
+
+
+def test_an_object_without_a_segmentation_class_is_found_from_a_hint_and_vouched_for_by_depth(renderer, objects, perception):
+    """The segmentation knows only the box; the can's pixels come as a hint and colour is made useless (s* above 1)."""
+    from dataclasses import replace
+
+    from selfpose.estimation.evaluation import GateSettings
+
+    partial = replace(perception, classes=["cracker_box"])
+    assert partial.label("tomato_soup_can") == partial.UNSEGMENTED
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.02, 0.01, 0.5])
+    rgb, depth, (m_can,) = _frame(renderer, [(objects["tomato_soup_can"][0], T_can)])
+    init = _initializer(partial, renderer, gate=GateSettings(min_similarity=1.01))
+    init.detector = _stub(partial, {}, depth)  # the network finds nothing
+    (r,) = init(rgb, depth, K, ["tomato_soup_can"], hints={"tomato_soup_can": m_can})
+    assert r.method == "global"
+    assert r.accepted and r.verdict.reason.startswith("vouched"), r.verdict.reason
+    assert add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T_can[:3, :3], T_can[:3, 3], perception.models["tomato_soup_can"].vertices) < 0.01
+    # without the rule, or with pixels that are not the object's, nothing is accepted
+    init.settings = replace(init.settings, gate=GateSettings(min_similarity=1.01, depth_vouch=False))
+    assert not init(rgb, depth, K, ["tomato_soup_can"], hints={"tomato_soup_can": m_can})[0].accepted
+    init.settings = replace(init.settings, gate=GateSettings(min_similarity=1.01))
+    elsewhere = np.roll(m_can, 60, axis=1)
+    assert not init(rgb, depth, K, ["tomato_soup_can"], hints={"tomato_soup_can": elsewhere})[0].accepted
