@@ -40,7 +40,7 @@ class OracleInitializer:
         self.fail_times = fail_times
         self.calls = 0
 
-    def __call__(self, rgb, depth, K, names, hints=None):
+    def __call__(self, rgb, depth, K, names, hints=None, settings=None):
         self.calls += 1
         truth = _truth(self.world, names)
         out = []

@@ -209,6 +209,7 @@ class Collector:
         self.models = dict(models if models is not None else initializer.perception.models)
         self.tracker_factory = tracker_factory or (lambda seed: PoseTracker(initializer, settings.track, seed=seed))
         self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
+        self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object
 
     def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True) -> CollectSummary:
         """Collect ``settings.scenes`` scenes into the BOP dataset ``out`` (resuming a run that stopped there).
@@ -269,10 +270,14 @@ class Collector:
                              saved_images=0, instances={}, reinitializations=0, skipped_views=self._skipped_views, times=times)
         bar.set_description(f"scene {index}: initializing {len(names)} object{'s' * (len(names) > 1)}")
 
+        self._verified = {}
         poses, frame = self._initialize(names, record, times)
-        if not all(p.accepted for p in poses):
-            record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" for p in poses if not p.accepted)
-        else:
+        self._remember(poses, frame.T_base_cam)
+        failed = [p for p in poses if not p.accepted]
+        if failed:
+            record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" for p in failed)
+        if len(failed) < len(poses):
+            # the others are initialized again from the way points while the sweep goes on
             self._track(names, poses, frame, views, writer, record, times, bar)
         if self.interactor is not None and s.interaction != "none":
             t0 = time.perf_counter()
@@ -312,7 +317,6 @@ class Collector:
                 for p in poses
             }
             if all(p.accepted for p in poses) or record.interventions >= s.max_interventions:
-                self._last_poses = (poses, frame.T_base_cam)
                 return poses, frame
             # a person shuffles the table for the robot, as in the paper
             record.failed_tries.append({p.name: p.verdict.reason for p in poses if not p.accepted})
@@ -332,6 +336,7 @@ class Collector:
                 times["tracking"] += time.perf_counter() - t0
                 record.frames += 1
                 record.reinitializations += len(tracked.reinitialized)
+                self._remember(tracked.poses.values(), frame.T_base_cam)
                 save = tracked.all_accepted
                 if save:
                     t0 = time.perf_counter()
@@ -342,7 +347,6 @@ class Collector:
                         record.instances[n] = record.instances.get(n, 0) + 1
                 if self.on_frame is not None:
                     self.on_frame(frame, tracked, save)
-            self._last_poses = ([tracker.tracks[n].pose for n in names], frame.T_base_cam)
             if record.saved_images:
                 t0 = time.perf_counter()
                 scene.finish()
@@ -357,10 +361,14 @@ class Collector:
             return None
         return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.settings.tabletop)}
 
+    def _remember(self, poses, T_base_cam: np.ndarray) -> None:
+        for p in poses:
+            if p.accepted and p.T_cam_obj is not None:
+                self._verified[p.name] = T_base_cam @ p.T_cam_obj
+
     def _estimates(self) -> dict[str, np.ndarray | None]:
-        """Each object's latest pose in the base frame (None where it has none): what the interaction may use."""
-        poses, T_base_cam = self._last_poses
-        return {p.name: (T_base_cam @ p.T_cam_obj if p.T_cam_obj is not None and p.accepted else None) for p in poses}
+        """Each object's latest verified pose in the base frame (None where it has none this scene): what the interaction may use."""
+        return {n: self._verified.get(n) for n in self.workspace.names()}
 
 
 def _num(x: float) -> float | None:

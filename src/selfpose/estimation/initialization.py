@@ -132,6 +132,7 @@ class PoseInitializer:
         names: Sequence[str],
         progress: Callable[[str, str], None] | None = None,
         hints: Mapping[str, np.ndarray] | None = None,
+        settings: InitSettings | None = None,
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
@@ -140,7 +141,8 @@ class PoseInitializer:
         ``progress(name, message)`` is called as objects are handled. ``hints`` maps
         names to (H, W) bool pixels known by other means to be the object's (the
         collection loop's single-object scenes: everything above the table); a hint
-        stands in where the segmentation finds nothing of the object.
+        stands in where the segmentation finds nothing of the object. ``settings``
+        overrides the initializer's attempts and time budget for this call (a tracker's smaller budget).
         """
         rgb, depth, K = _check_frame(rgb, depth, K)
         names = list(names)
@@ -180,9 +182,9 @@ class PoseInitializer:
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
             self.verify(pending, results, rgb, depth, K, masks)
-            budget = self.settings.time_budget_s
+            budget, attempts = (settings or self.settings).time_budget_s, (settings or self.settings).max_attempts
             evaluated = pending
-            pending = [n for n in pending if not results[n].accepted and results[n].attempts < self.settings.max_attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
+            pending = [n for n in pending if not results[n].accepted and results[n].attempts < attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
             for n in evaluated:
                 r = results[n]
                 say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (retrying)" if n in pending else ""))

@@ -46,6 +46,8 @@ class TrackSettings:
     rotation_noise_rad: float = 0.05  # ΣR
     steps_per_frame: int = 1
     lost_after: int = 3  # consecutive failed evaluations before an object is initialized again
+    reinit_attempts: int = 2  # initializations per re-initialization (the sweep goes on meanwhile)
+    reinit_budget_s: float = 10.0
     start_spread_px: float = 3.0  # particles around a verified pose when a track starts
     start_spread_m: float = 0.005
     filter_step: bool = True  # False: forward kinematics alone (no image), for measuring drift
@@ -181,7 +183,8 @@ class PoseTracker:
         if not lost:
             return
         t0 = time.perf_counter()
-        fresh = self.initializer(rgb, depth, K, lost, hints=hints)
+        budget = replace(self.initializer.settings, max_attempts=self.settings.reinit_attempts, time_budget_s=self.settings.reinit_budget_s)
+        fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget)
         for p in fresh:
             self.tracks[p.name] = self._new_track(p, K, self.tracks[p.name].reinitializations + 1)
             results[p.name] = p
