@@ -157,18 +157,22 @@ def tracking(args, perception, catalog, renderer) -> dict:
         start = _true_start(world, perception, names, frames[0][0])
         for label, settings in (("fk_only", TrackSettings(filter_step=False, verify=False)),
                                 ("filter", TrackSettings(verify=False, follow_refinement=False)),
-                                ("filter_verified", TrackSettings())):
+                                ("filter_verified", TrackSettings()),
+                                ("filter_bf16", TrackSettings(verify=False, follow_refinement=False, encoder_bf16=True)),
+                                ("filter_verified_bf16", TrackSettings(encoder_bf16=True))):
             tracker = PoseTracker(init, settings, seed=1)
             tracker.start(start, frames[0][0].K, frames[0][0].T_base_cam)
-            errs, times = [], []
+            errs, times, stages = [], [], []
             for f, truth in frames[1:]:
                 t0 = time.perf_counter()
                 r = tracker.update(f.rgb, f.depth, f.K, f.T_base_cam)
                 times.append(time.perf_counter() - t0)
+                stages.append(r.times)
                 errs.append([match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m for n, p in r.poses.items()])
             errs = np.array(errs)
             out[label] = {
                 "update_s_median": round(float(np.median(times)), 3), "hz": round(1 / float(np.median(times)), 2),
+                "stages_s_median": {k: round(float(np.median([t[k] for t in stages])), 3) for k in stages[0]},
                 "add_s_median_mm_per_frame": [round(float(x) * 1000, 1) for x in np.median(errs, axis=1)],
                 "add_s_median_mm": round(float(np.median(errs)) * 1000, 2), "add_s_last_frame_median_mm": round(float(np.median(errs[-1])) * 1000, 2),
                 "over_2cm": round(float((errs > 0.02).mean()), 3),

@@ -56,13 +56,13 @@ class CollectError(RuntimeError):
 class Curriculum:
     """Which objects each scene holds: ``single_object_scenes`` scenes of one object each (in turn), then clutter.
 
-    A clutter setup holds ``clutter_objects`` objects (default: all) and is changed by
+    A clutter setup holds ``clutter_objects`` objects (default 3, drawn per setup; None: all) and is changed by
     ``interactions_per_setup`` interactions (each making a new scene) before the
     workspace puts out a fresh setup.
     """
 
     single_object_scenes: int | None = None  # default: one per object
-    clutter_objects: int | None = None
+    clutter_objects: int | None = 3  # None: all; 3 by measurement (docs/collection.md: all five saved 2 of 28 frames in 312 s)
     interactions_per_setup: int = 3
 
     def plan(self, objects: Sequence[str], index: int, seed: int) -> tuple[list[str], bool]:

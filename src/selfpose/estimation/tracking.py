@@ -14,7 +14,8 @@ pose ``T_base_cam`` from forward kinematics:
    drift away from what the depth confirms;
 4. an object whose evaluation failed ``lost_after`` frames in a row is
    initialized again from the current frame (tracking recovers from loss
-   instead of drifting).
+   instead of drifting); one that stays lost is tried after twice, four and
+   eight times as many frames, so a hidden object does not stall the sweep.
 
 The frame is worth saving when every object's pose passed the gate
 (:attr:`TrackedFrame.all_accepted`). ``filter_step=False`` tracks by forward
@@ -179,7 +180,8 @@ class PoseTracker:
         return out
 
     def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None) -> None:
-        lost = [n for n, tr in self.tracks.items() if tr.failures >= self.settings.lost_after]
+        # an object that stays lost is tried less and less often: lost_after, then twice, four, eight times as many frames
+        lost = [n for n, tr in self.tracks.items() if tr.failures >= self.settings.lost_after * 2 ** min(tr.reinitializations, 3)]
         if not lost:
             return
         t0 = time.perf_counter()
