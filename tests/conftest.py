@@ -30,3 +30,16 @@ def cache(tmp_path_factory):
     path = Path(os.environ.get("SELFPOSE_TEST_CACHE") or tmp_path_factory.getbasetemp() / "selfpose-world-cache")
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    """The system's renderer for one test module (skips where no EGL driver is installed)."""
+    from selfpose.render import Renderer, RendererUnavailable
+
+    try:
+        r = Renderer()
+    except RendererUnavailable as err:  # pragma: no cover - machines without EGL
+        pytest.skip(str(err))
+    yield r
+    r.release()

@@ -35,8 +35,6 @@ from selfpose.data.bop_writer import BopWriter
 from selfpose.geometry import intrinsics, look_at, make_transform
 from selfpose.objects.catalog import Catalog
 from selfpose.objects.model import Symmetry
-from selfpose.render.context import RendererUnavailable
-from selfpose.render.renderer import Renderer
 from selfpose.rotations import axis_angle
 
 W, H = 160, 120
@@ -60,16 +58,6 @@ def poses(image: int) -> list[tuple[str, np.ndarray]]:
 def models(cache):
     catalog = Catalog(cache)
     return {FRONT: catalog.get(FRONT), BACK: catalog.get(BACK)}
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        r = Renderer()
-    except RendererUnavailable as err:  # pragma: no cover - machines without EGL
-        pytest.skip(str(err))
-    yield r
-    r.release()
 
 
 def frame(renderer, models, image: int, holes: bool = True):

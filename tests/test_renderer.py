@@ -77,16 +77,6 @@ def ray_box_depth(K, size, T_cam_obj, extents) -> np.ndarray:
     return np.where(hit, t_near, 0.0)  # rays have z = 1, so the ray parameter is the depth
 
 
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        r = Renderer()
-    except RendererUnavailable as err:  # pragma: no cover - machines without EGL
-        pytest.skip(str(err))
-    yield r
-    r.release()
-
-
 def test_depth_of_face_on_box_is_exact(renderer):
     K = intrinsics(300.0, 280.0, 40.3, 33.7)
     size = (80, 64)

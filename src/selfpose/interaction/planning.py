@@ -56,7 +56,6 @@ import pybullet_data
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
-from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation, Slerp
 
 from selfpose.geometry import invert, make_transform
@@ -198,8 +197,7 @@ class CollisionScene:
         """Vertices (N, 3) of the convex hull of ``model``'s mesh, object frame, metres (cached by content hash)."""
         key = model.content_hash
         if key not in self._hulls:
-            v = model.vertices.astype(np.float64)
-            self._hulls[key] = v[ConvexHull(v).vertices]
+            self._hulls[key] = model.hull_vertices()
         return self._hulls[key]
 
     def _shape(self, model: ObjectModel) -> int:

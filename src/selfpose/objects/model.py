@@ -184,6 +184,13 @@ class ObjectModel:
     def short_hash(self) -> str:
         return self.content_hash[:12]
 
+    def hull_vertices(self) -> np.ndarray:
+        """Vertices (N, 3) of the convex hull of the mesh, object frame, metres (computed on each call: cache by ``content_hash``)."""
+        from scipy.spatial import ConvexHull
+
+        v = self.vertices.astype(np.float64)
+        return v[ConvexHull(v).vertices]
+
     def to_trimesh(self):
         """The geometry as a ``trimesh.Trimesh`` (no processing, vertex order kept)."""
         import trimesh

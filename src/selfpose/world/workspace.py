@@ -140,10 +140,7 @@ class SimWorkspace(Workspace):
         """Vertices (N, 3) of the model's convex hull, object frame (cached per model)."""
         key = model.content_hash
         if key not in self._hulls:
-            from scipy.spatial import ConvexHull
-
-            v = model.vertices.astype(np.float64)
-            self._hulls[key] = v[ConvexHull(v).vertices]
+            self._hulls[key] = model.hull_vertices()
         return self._hulls[key]
 
     def _min_area(self, model: ObjectModel) -> float:
