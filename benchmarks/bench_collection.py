@@ -114,6 +114,7 @@ def collection(args, perception, catalog, renderer) -> dict:
         "mask_iou_mean": round(float(np.mean(ious)), 3) if ious else None,
         "tracked_add_s_median_mm": round(float(np.median(tracked_errors)) * 1000, 2) if tracked_errors else None,
         "per_object": {n: {"instances": len(v), "add_s_median_mm": round(float(np.median(v)) * 1000, 2),
+                           "add_s_p95_mm": round(float(np.percentile(v, 95)) * 1000, 2), "under_1cm": round(float((np.array(v) < 0.01).mean()), 3),
                            "over_2cm": round(float((np.array(v) > 0.02).mean()), 3), "by_initialization": dict(methods[n])}
                        for n, v in sorted(per_object.items())},
         "objects_without_labels": sorted(set(perception.classes) - set(per_object)),

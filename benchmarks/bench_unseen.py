@@ -85,8 +85,16 @@ def main() -> None:
 
             cs = CollectSettings(scenes=args.scenes, curriculum=Curriculum(single_object_scenes=args.scenes), interaction="none", seed=args.seed,
                                  policy=replace(DEFAULT_POLICY, frame_step_deg=20.0))
+            labels = defaultdict(list)
+
+            def on_frame(frame, tracked, saved):
+                if saved:
+                    truth = world.oracle.truth(frame)
+                    for n, p in tracked.poses.items():
+                        labels[n].append(match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m)
+
             collector = Collector(world.robot, world.camera, world.workspace, logged, None, cs, models=perception.models, renderer=renderer,
-                                  tracker_factory=lambda seed: PoseTracker(init, cs.track, seed=seed))
+                                  tracker_factory=lambda seed: PoseTracker(init, cs.track, seed=seed), on_frame=on_frame)
             summary = collector.run(out, list(UNSEEN))
     per = defaultdict(lambda: {"attempts": 0, "accepted": 0, "good_under_2cm": 0})
     for a in attempts:
@@ -97,6 +105,8 @@ def main() -> None:
     records = read_run_log(out)
     result = {"scenes": summary.scenes, "images": summary.images, "instances": summary.instances, "interventions": summary.interventions,
               "per_object_attempts": dict(per), "attempts": attempts,
+              "labels": {n: {"instances": len(v), "add_s_median_mm": round(float(np.median(v)) * 1000, 2), "under_1cm": round(float((np.array(v) < 0.01).mean()), 3),
+                             "over_2cm": round(float((np.array(v) > 0.02).mean()), 3)} for n, v in labels.items()},
               "scene_errors": [r.error for r in records]}
     good = [a for a in attempts if a["add_s_m"] < 0.02]
     result["good_poses"] = [{k: a[k] for k in ("name", "s", "e_m", "points", "add_s_m")} for a in good]

@@ -47,3 +47,7 @@ def test_depth_vouches_only_for_a_matching_silhouette_and_depth():
     assert not v.accepted and "IoU" in v.reason
     assert not depth_vouch(Verdict(False, 0.1, 0.02, 300, "similarity 0.10 < 0.5"), known, known, g).accepted  # depth says no
     assert not depth_vouch(Verdict(False, 0.9, 0.02, 300, "depth error 20 mm > 10 mm"), known, known, g).accepted  # another failure
+    # colour passing does not excuse a silhouette that does not match
+    passed = Verdict(True, 0.55, 0.004, 300)
+    assert depth_vouch(passed, known.copy(), known, g) is passed
+    assert not depth_vouch(passed, shifted, known, g).accepted

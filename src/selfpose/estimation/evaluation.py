@@ -122,23 +122,27 @@ def evaluate_pose(
 
 
 def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.ndarray, settings: GateSettings = GateSettings()) -> Verdict:
-    """Accept a pose that failed only on colour when shape and depth vouch for it.
+    """The gate for an object whose appearance the auto-encoder cannot judge: shape and depth decide.
 
-    For an object whose appearance the auto-encoder cannot judge (the segmentation has
-    no class for it, so its pixels come from elsewhere: ``known_pixels`` (H, W) bool,
-    everything above the table in a single-object scene): the verdict's depth error
-    must pass (e ≤ e*, enough points) and the rendered silhouette ``rendered_mask``
-    (H, W) bool must cover the known pixels with IoU ≥ ``vouch_min_iou``. A pose that
-    failed for any other reason keeps its verdict. The reason of an accepted one says
-    it was vouched for ("vouched: ...").
+    Such an object has no segmentation class, so its pixels come from elsewhere
+    (``known_pixels`` (H, W) bool: everything above the table in a single-object scene)
+    and its colour similarity s says little either way (measured: 0.51–0.58 for right
+    and wrong poses of the product-updated power drill alike). So the rendered
+    silhouette ``rendered_mask`` (H, W) bool must cover the known pixels with IoU ≥
+    ``vouch_min_iou``, whatever s says: a pose that passed without that is rejected, one
+    that failed only on colour but passes depth (e ≤ e*, enough points) and the IoU is
+    accepted ("vouched: ..."). A pose that failed for any other reason keeps its verdict.
     """
     v = verdict
-    if v.accepted or not v.reason.startswith("similarity") or not (v.depth_error_m <= settings.max_depth_error_m) or v.points < settings.min_points:
+    colour_only = not v.accepted and v.reason.startswith("similarity") and v.depth_error_m <= settings.max_depth_error_m and v.points >= settings.min_points
+    if not (v.accepted or colour_only):
         return v
     union = int((rendered_mask | known_pixels).sum())
     iou = float((rendered_mask & known_pixels).sum() / union) if union else 0.0
     if iou < settings.vouch_min_iou:
-        return Verdict(False, v.similarity, v.depth_error_m, v.points, f"{v.reason}; silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g}")
+        return Verdict(False, v.similarity, v.depth_error_m, v.points, f"silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g} with the pixels on the table")
+    if v.accepted:
+        return v
     return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})")
 
 

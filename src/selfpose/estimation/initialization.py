@@ -289,7 +289,7 @@ class PoseInitializer:
 
         def evaluate(n, r, predicted, visible, out):
             r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), g)
-            if g.depth_vouch and not r.verdict.accepted and p.label(n) == p.UNSEGMENTED and masks[n][1] is not None:
+            if g.depth_vouch and p.label(n) == p.UNSEGMENTED and masks[n][1] is not None:
                 r.verdict = depth_vouch(r.verdict, visible, masks[n][1], g)
 
         self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
