@@ -19,7 +19,7 @@ class UserError(Exception):
 
 
 def user_error_types() -> tuple[type[BaseException], ...]:
-    from selfpose.collect.loop import CollectError
+    from selfpose.collect.errors import CollectError
     from selfpose.data.frame_files import FrameFileError
     from selfpose.objects.catalog import CatalogError
     from selfpose.objects.importer import ImportProblem

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from selfpose.collect.errors import CollectError
 from selfpose.collect.interaction import Interactor
 from selfpose.collect.tabletop import TabletopSettings, above_table
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
@@ -46,10 +47,6 @@ from selfpose.estimation.tracking import PoseTracker, TrackedFrame, TrackSetting
 from selfpose.interfaces import Camera, Frame, Robot, Workspace
 
 RUN_LOG = "collect_log.jsonl"
-
-
-class CollectError(RuntimeError):
-    """A collection run cannot start or go on; the message says why in one line."""
 
 
 @dataclass(frozen=True)
