@@ -47,7 +47,8 @@ def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
     collector = oracle_collector(world, settings(2), on_frame=lambda f, tracked, saved: seen.append((f, saved)))
     summary = collector.run(tmp_path / "ds", ["foam_brick", "tomato_soup_can"], progress=False)
     views = len(SMALL_POLICY.sweep(world.workspace.centre))
-    assert summary.scenes == 2 and summary.frames == 2 * views - 2 * collector._skipped_views
+    records = read_run_log(tmp_path / "ds")
+    assert summary.scenes == 2 and summary.frames == sum(views - r.skipped_views for r in records) > 0
     assert summary.images == summary.frames and all(saved for _, saved in seen)
     assert summary.instances == {"foam_brick": summary.images, "tomato_soup_can": summary.images // 2}
     scenes = dataset_scenes(tmp_path / "ds")
@@ -55,13 +56,12 @@ def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
     # the labels and camera poses are the ones the loop was given, and the masks are drawn from them
     cams = read_scene_camera(scenes[1])
     gt, info = read_scene_gt(scenes[1]), read_scene_gt_info(scenes[1])
-    assert len(gt) == views - collector._skipped_views and all(len(v) == 2 for v in gt.values())
+    assert len(gt) == views - records[1].skipped_views and all(len(v) == 2 for v in gt.values())
     frame = seen[-1][0]
     last = max(gt)
     assert np.allclose(cams[last]["T_world_cam"], frame.T_base_cam, atol=1e-6)
     assert all(0 < rec["visib_fract"] <= 1 and rec["px_count_visib"] > 20 for rec in info[last])
     assert read_mask(scenes[1], last, 0).sum() >= read_mask(scenes[1], last, 0, visible=True).sum() > 0
-    records = read_run_log(tmp_path / "ds")
     assert [sorted(r.objects) for r in records] == [["foam_brick"], ["foam_brick", "tomato_soup_can"]]
     assert records[0].initialization["foam_brick"]["accepted"] and records[0].scene_id == 0
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from selfpose.collect.errors import CollectError
 from selfpose.collect.interaction import Interactor
-from selfpose.collect.tabletop import TabletopSettings, above_table
+from selfpose.collect.tabletop import TabletopSettings, above_table, tabletop_centre
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
 from selfpose.data.bop_writer import BopWriter
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
@@ -87,6 +87,8 @@ class CollectSettings:
     max_interventions: int = 2  # rearrangements per scene when initialization keeps failing
     interaction: str = "alternate"  # "push", "grasp", "alternate" (grasp, push, grasp, ...) or "none"
     single_object_hints: bool = True  # one object on the table: its pixels from depth where segmentation finds nothing
+    aim_at_objects: bool = True  # look at (and sweep around) the middle of what stands on the table, not the workspace centre
+    aim_min_offset_m: float = 0.02  # re-aim only when the objects' middle is this far from where the view looks
     tabletop: TabletopSettings = TabletopSettings()
     seed: int = 0
 
@@ -207,6 +209,7 @@ class Collector:
         self.tracker_factory = tracker_factory or (lambda seed: PoseTracker(initializer, settings.track, seed=seed))
         self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
         self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object
+        self._centre = np.asarray(workspace.centre, dtype=np.float64)  # where this scene's views look
 
     def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True) -> CollectSummary:
         """Collect ``settings.scenes`` scenes into the BOP dataset ``out`` (resuming a run that stopped there).
@@ -305,6 +308,9 @@ class Collector:
             raise CollectError("the arm cannot reach the standard view")
         while True:
             frame = self._look(standard[0], times)
+            self._centre = np.asarray(self.workspace.centre, dtype=np.float64)
+            if s.aim_at_objects:
+                frame = self._aim(frame, times)
             t0 = time.perf_counter()
             poses = self.initializer(frame.rgb, frame.depth, frame.K, names, hints=self._hints(names, frame))
             times["initialization"] += time.perf_counter() - t0
@@ -320,7 +326,28 @@ class Collector:
             record.interventions += 1
             self.workspace.rearrange(seed=s.seed * 7919 + record.index * 31 + record.interventions)
 
+    def _aim(self, frame: Frame, times: dict) -> Frame:
+        """Look again from the standard view of the objects' own middle (found from depth), if it is off and reachable."""
+        s = self.settings
+        middle = tabletop_centre(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, s.tabletop)
+        if middle is None or np.linalg.norm(middle[:2] - self._centre[:2]) < s.aim_min_offset_m:
+            return frame
+        view = reachable_views(self.robot, [s.policy.standard_view(middle)])[0]
+        if not view:
+            return frame
+        self._centre = middle
+        return self._look(view[0], times)
+
+    def _sweep(self, views: list[ReachableView]) -> list[ReachableView]:
+        """The way points around where the scene's objects are (the planned ones when those are out of reach)."""
+        if not self.settings.aim_at_objects or np.allclose(self._centre, self.workspace.centre):
+            return views
+        aimed, _ = reachable_views(self.robot, self.settings.policy.sweep(self._centre))
+        return aimed if len(aimed) >= len(views) // 2 else views
+
     def _track(self, names, poses, frame, views, writer: BopWriter, record: SceneRecord, times: dict, bar) -> None:
+        views = self._sweep(views)
+        record.skipped_views = len(self.settings.policy.sweep(self._centre)) - len(views)
         tracker = self.tracker_factory(self.settings.seed * 1009 + record.index)
         tracker.start(poses, frame.K, frame.T_base_cam)
         scene_id = writer.next_scene_id()

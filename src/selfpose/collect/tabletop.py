@@ -45,3 +45,16 @@ def above_table(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre
     keep = np.zeros(n, bool)
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= settings.min_pixels
     return keep[labels]
+
+
+def tabletop_centre(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], settings: TabletopSettings = TabletopSettings()) -> np.ndarray | None:
+    """(3,) base-frame point on the table under the middle of what stands on it (median x, y; z = 0), or None if nothing does.
+
+    Where the camera should look: the clutter's (or the single object's) own centre
+    rather than the workspace's.
+    """
+    mask = above_table(depth, K, T_base_cam, centre, settings)
+    if not mask.any():
+        return None
+    pts = transform_points(T_base_cam, backproject(np.asarray(depth, dtype=np.float64), K)[mask])
+    return np.array([float(np.median(pts[:, 0])), float(np.median(pts[:, 1])), 0.0])
