@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selfpose.collect.tabletop import TabletopSettings, above_table
+from selfpose.collect.tabletop import TabletopSettings, above_table, tabletop_centre
 from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch
 from selfpose.geometry import intrinsics, look_at
 
@@ -51,3 +51,12 @@ def test_depth_vouches_only_for_a_matching_silhouette_and_depth():
     passed = Verdict(True, 0.55, 0.004, 300)
     assert depth_vouch(passed, known.copy(), known, g) is passed
     assert not depth_vouch(passed, shifted, known, g).accepted
+
+
+def test_the_middle_of_what_stands_on_the_table():
+    K = intrinsics(150.0, 150.0, 79.5, 59.5)
+    T = look_at(np.array([0.5 - 0.29, 0.0, 0.41]), np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
+    depth, _ = _table_with_box(K, T)
+    middle = tabletop_centre(depth, K, T, [0.45, 0.05, 0.0])
+    assert middle is not None and np.allclose(middle[:2], [0.5, 0.0], atol=0.02) and middle[2] == 0.0  # the box's top is what is seen
+    assert tabletop_centre(np.zeros_like(depth), K, T, [0.5, 0.0, 0.0]) is None
