@@ -27,6 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+class CommandRefused(Exception):
+    """A command the robot (or workspace) refused or could not finish; the arm holds still, the message says why in one line.
+
+    Implementations raise this or a subclass (the simulated world's ``WorldError`` is one).
+    """
+
+
 class Unreachable(Exception):
     """No joint configuration within the limits puts the requested frame at the requested pose.
 

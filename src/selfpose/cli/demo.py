@@ -106,7 +106,7 @@ def collect_demo(root: Path, prof, perception, catalog, seed: int, cache) -> Non
     s = dataset_stats(root)
     per = ", ".join(f"{n} {c}" for n, c in s.instances_per_object.items()) or "none"
     moves = ", ".join(f"{r.interaction['kind']} {'ok' if r.interaction['success'] else r.interaction['reason']}" for r in summary.records if r.interaction)
-    typer.echo(f"    {s.scenes} scenes saved, {s.images} images, {s.instances} instances ({per}); {summary.interventions} human interventions; interactions: {moves or 'none'}")
+    typer.echo(f"    {s.scenes} scenes saved, {s.images} images, {s.instances} instances ({per}); {summary.interventions} human intervention{'' if summary.interventions == 1 else 's'}; interactions: {moves or 'none'}")
     if s.images:
         save_png(Image.fromarray(contact_sheet(root, count=8)), root / "labels.png")
         typer.echo(f"    wrote {root} (BOP format; `selfpose dataset stats {root}`) and {root / 'labels.png'}")

@@ -20,7 +20,7 @@ from selfpose.interaction.grasp_place import GraspPlaceSettings, grasp_and_place
 from selfpose.interaction.grasps import object_grasps
 from selfpose.interaction.planning import CollisionScene, EstimatedObject, MotionPlanner, PlannerSettings, SceneSettings
 from selfpose.interaction.push import PushSettings, push, scene_changed, workspace_mask
-from selfpose.interfaces import Camera, Robot, Workspace
+from selfpose.interfaces import Camera, CommandRefused, Robot, Workspace
 from selfpose.objects.model import ObjectModel
 
 
@@ -85,6 +85,8 @@ class Interactor:
         """``kind`` "push" or "grasp" one object (chosen at random among those with an estimate) and check the scene changed."""
         s = self.settings
         t0 = time.perf_counter()
+        if kind not in ("grasp", "push"):
+            raise ValueError(f"interaction kind must be push or grasp, got {kind!r}")
         known = {n: T for n, T in estimates.items() if T is not None and n in self.models}
         if not known:
             return InteractionOutcome(kind, None, False, "no estimate")
@@ -94,6 +96,24 @@ class Interactor:
         before = self._depth()
         t1 = time.perf_counter()
         times = {"look": t1 - t0}
+        detail: dict = {}
+        try:
+            kind, success, reason, detail = self._act(kind, name, target, others, rng, times, t1)
+        except CommandRefused as e:  # the run goes on; the reason is logged
+            success, reason, detail = False, "robot refused", {"error": f"{type(e).__name__}: {e}"}
+        t3 = time.perf_counter()
+        after = self._depth()
+        changed = False
+        if before is not None and after is not None:
+            mask = workspace_mask(before.depth, before.K, before.T_base_cam, self.workspace.centre, s.workspace_half_extent_m, s.max_object_height_m)
+            changed = scene_changed(before.depth, after.depth, mask)
+        times["look"] += time.perf_counter() - t3
+        times["total"] = time.perf_counter() - t0
+        return InteractionOutcome(kind, name, success, reason, changed, times, detail)
+
+    def _act(self, kind, name, target, others, rng, times, t1):
+        """Carry out the grasp (falling back to a push) or the push: (kind done, success, reason, detail)."""
+        s = self.settings
         detail: dict = {}
         if kind == "grasp":
             res = grasp_and_place(self.robot, self.workspace, self.planner, target, self.grasps(name), others, rng, s.grasp)
@@ -106,19 +126,9 @@ class Interactor:
                 res = push(self.robot, self.workspace, self.planner, target, others, rng, s.push)
                 kind, success, reason = "push", res.executed, res.reason
                 times["push"] = time.perf_counter() - t2
-        elif kind == "push":
+        else:
             res = push(self.robot, self.workspace, self.planner, target, others, rng, s.push)
             success, reason = res.executed, res.reason
             detail = {"rejected": res.rejected}
             times["push"] = time.perf_counter() - t1
-        else:
-            raise ValueError(f"interaction kind must be push or grasp, got {kind!r}")
-        t3 = time.perf_counter()
-        after = self._depth()
-        changed = False
-        if before is not None and after is not None:
-            mask = workspace_mask(before.depth, before.K, before.T_base_cam, self.workspace.centre, s.workspace_half_extent_m, s.max_object_height_m)
-            changed = scene_changed(before.depth, after.depth, mask)
-        times["look"] += time.perf_counter() - t3
-        times["total"] = time.perf_counter() - t0
-        return InteractionOutcome(kind, name, success, reason, changed, times, detail)
+        return kind, success, reason, detail

@@ -6,10 +6,10 @@ in a safe state such as "arm holding still"), so the caller can go on.
 
 from __future__ import annotations
 
-from selfpose.interfaces import Unreachable
+from selfpose.interfaces import CommandRefused, Unreachable
 
 
-class WorldError(Exception):
+class WorldError(CommandRefused):
     """A world operation failed; the message says why in one line."""
 
 
