@@ -20,7 +20,7 @@ dataset. For each scene:
    new (checked by whether the depth image changed).
 
 The pipeline sees the world only through ``interfaces.py``; ``on_frame`` lets a
-harness (a benchmark, a test) look at every frame with the world's oracle
+harness (a benchmark, a test) score every frame against the world's truth
 without the loop ever holding it. Every scene is written atomically (a killed
 run loses at most the scene in progress), and a run log (JSONL, one record per
 scene) lets a new run resume where the last one stopped.
