@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from selfpose.geometry import backproject, transform_points
+from selfpose.interaction.push import workspace_mask
 
 
 @dataclass(frozen=True)
@@ -35,12 +36,7 @@ def above_table(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre
     ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's. Blobs under ``min_pixels``
     are dropped.
     """
-    depth = np.asarray(depth, dtype=np.float64)
-    base = transform_points(T_base_cam, backproject(depth, K).reshape(-1, 3)).reshape(*depth.shape, 3)
-    c = np.asarray(centre, dtype=np.float64)
-    hx, hy = settings.half_extent_m
-    mask = ((depth > 0) & (np.abs(base[..., 0] - c[0]) <= hx) & (np.abs(base[..., 1] - c[1]) <= hy)
-            & (base[..., 2] >= settings.min_height_m) & (base[..., 2] <= settings.max_height_m))
+    mask = workspace_mask(depth, K, T_base_cam, centre, settings.half_extent_m, settings.max_height_m, settings.min_height_m)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     keep = np.zeros(n, bool)
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= settings.min_pixels

@@ -252,11 +252,11 @@ def scene_changed(depth_before: np.ndarray, depth_after: np.ndarray, mask: np.nd
 
 
 def workspace_mask(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: np.ndarray,
-                   half_extent_m: tuple[float, float], max_height_m: float) -> np.ndarray:
+                   half_extent_m: tuple[float, float], max_height_m: float, min_height_m: float = -np.inf) -> np.ndarray:
     """(H, W) bool: the pixels of a depth image (H, W) metres whose points lie over the workspace area.
 
     The area is ``centre`` (3,) ± ``half_extent_m`` (x, y) in the base frame, up to
-    ``max_height_m`` above the table; ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's.
+    ``max_height_m`` above the table (and from ``min_height_m``); ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's.
     Invalid pixels (depth 0) are outside.
     """
     pts = backproject(depth, K).reshape(-1, 3)
@@ -264,4 +264,4 @@ def workspace_mask(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, cen
     c = np.asarray(centre, dtype=np.float64)
     hx, hy = half_extent_m
     return ((np.asarray(depth) > 0) & (np.abs(base[..., 0] - c[0]) <= hx) & (np.abs(base[..., 1] - c[1]) <= hy)
-            & (base[..., 2] <= max_height_m))
+            & (base[..., 2] <= max_height_m) & (base[..., 2] >= min_height_m))
