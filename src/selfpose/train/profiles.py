@@ -8,12 +8,14 @@ from selfpose.data.roi_views import RoiAugmentation
 from selfpose.data.synthetic import SyntheticConfig
 from selfpose.perception.autoencoder import AutoencoderConfig
 
-QUICK_OBJECTS = ("tomato_soup_can", "cracker_box", "mustard_bottle", "mug", "foam_brick")
+# Two of the five look different in the world than in their models, in the paper's ways (its Table I):
+# potted_meat_can is metal (glare, depth holes), foam_brick textureless (its model shows scan blotches).
+QUICK_OBJECTS = ("potted_meat_can", "cracker_box", "mustard_bottle", "mug", "foam_brick")
 
 
 @dataclass(frozen=True)
 class SegmentationTraining:
-    steps: int = 4600
+    steps: int = 3600  # 4,600 before the whole loop had to fit 45 min (docs/selfsupervision.md)
     batch_size: int = 8
     lr: float = 2e-3
     width: int = 16
@@ -29,7 +31,7 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 2000
+    steps: int = 1500  # 2,000 before, as for the segmentation network
     batch_size: int = 32
     lr: float = 1e-3
     net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32, decoder_width=16)
