@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 PROFILE ?= quick
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test browser bench clean
 
 venv: $(STAMP)
 
@@ -23,9 +23,25 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/selfpose demo --profile $(PROFILE) --out $(OUT)
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
+
+# Headless Chromium for the report's browser test (tests/test_report.py): Debian's
+# packages, installed once as root; never fails, the test says why it skipped.
+BROWSER_PACKAGES := chromium chromium-driver
+browser:
+	@if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing $(BROWSER_PACKAGES) for the report's browser test"; \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get install -y -qq $(BROWSER_PACKAGES) >/dev/null 2>&1 || \
+	      { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq $(BROWSER_PACKAGES) >/dev/null 2>&1; } || \
+	      echo "warning: could not install $(BROWSER_PACKAGES); the browser test will skip"; \
+	  else \
+	    echo "warning: chromium missing and apt-get needs root; the browser test will try, then skip"; \
+	  fi; \
+	fi
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_render.py

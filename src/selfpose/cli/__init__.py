@@ -16,6 +16,7 @@ from selfpose.cli.demo import demo
 from selfpose.cli.estimate import estimate
 from selfpose.cli.grasps import app as grasps_app
 from selfpose.cli.objects import app as objects_app
+from selfpose.cli.report import report
 from selfpose.cli.train import app as train_app
 from selfpose.cli.train import codebook_app
 from selfpose.cli.world import app as world_app
@@ -36,6 +37,7 @@ app.add_typer(grasps_app, name="grasps")
 app.command()(estimate)
 app.command()(collect)
 app.command()(demo)
+app.command()(report)
 
 
 def main() -> None:

@@ -21,13 +21,14 @@ class UserError(Exception):
 def user_error_types() -> tuple[type[BaseException], ...]:
     from selfpose.collect.errors import CollectError
     from selfpose.data.frame_files import FrameFileError
+    from selfpose.evaluate.errors import ReportError
     from selfpose.objects.catalog import CatalogError
     from selfpose.objects.importer import ImportProblem
     from selfpose.perception.checkpoint import CheckpointError
     from selfpose.render.context import RendererUnavailable
     from selfpose.world.errors import WorldError
 
-    return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError, CollectError, FrameFileError)
+    return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError, CollectError, FrameFileError, ReportError)
 
 
 def run_guarded(app: typer.Typer) -> None:
