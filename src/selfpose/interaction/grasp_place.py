@@ -28,6 +28,14 @@ Steps (:func:`grasp_and_place`):
    a random yaw: plan to above it, lower, open, retreat straight up, return to the
    view pose. When no spot is reachable the object goes back where it came from
    (``"placed off"``).
+   Or, given a :class:`Bin` (the grasping trials' place goal), drop it there: plan
+   to a hand pose that holds the object's middle over the bin's middle, its
+   lowest point ``Bin.drop_clearance_m`` above the rim, open, return to the view
+   pose. The bin is an obstacle throughout, as a solid box of its outer size
+   (the arm and the held object pass over its rim, never into it). When no drop
+   pose is reachable the object goes back where it came from (``"no drop"``).
+   Where the object then lands the pipeline cannot see; the grasping experiment
+   asks the world.
 
 Every failure carries one of :data:`REASONS`.
 """
@@ -46,10 +54,13 @@ from selfpose.geometry import invert, make_transform, transform_points
 from selfpose.interaction.grasps import Grasp, grasps_in_base
 from selfpose.interaction.planning import OPEN_WIDTH_M, TABLE, CartesianSettings, EstimatedObject, MotionPlanner, PlanResult, cartesian_line, densify, time_cartesian, timed_line
 from selfpose.interfaces import Robot, Unreachable, Workspace
+from selfpose.objects.model import Material, ObjectModel
 from selfpose.rotations import rot_z
 
 #: the outcomes of a grasp-and-place, "ok" first; a failure is the furthest stage the best grasp reached
-REASONS = ("ok", "no grasp", "no IK", "collision", "no plan", "slipped", "placed off")
+REASONS = ("ok", "no grasp", "no IK", "collision", "no plan", "slipped", "placed off", "no drop")
+#: the name of the bin among the collision scene's obstacles
+BIN = "bin"
 #: how far each failing stage got, to report the most telling failure over all grasps tried
 _STAGE = {"no IK": 1, "collision": 2, "no plan": 3}
 
@@ -101,16 +112,68 @@ class GraspPlaceSettings:
     cartesian: CartesianSettings = field(default_factory=CartesianSettings)
 
 
+@dataclass(frozen=True)
+class Bin:
+    """An open box to drop picked objects into: where it stands is what the cell's installer measured, a setting.
+
+    Nothing about the bin is perceived; a real cell would write these numbers in its
+    configuration once, as the simulated one does in ``world.config.BinConfig``.
+
+    Attributes:
+        centre_m: (x, y) of the bin's middle on the table top, base frame, metres.
+        inner_size_m: (x, y) inside sizes, metres.
+        height_m: rim above the table top, metres.
+        wall_m: wall thickness, metres.
+        drop_clearance_m: the held object's lowest point this far above the rim when the fingers open, metres.
+        drop_yaws_rad: turns of the hand about the vertical (from how it holds the object after the
+            lift) tried in order for a reachable drop pose, radians.
+    """
+
+    centre_m: tuple[float, float]
+    inner_size_m: tuple[float, float]
+    height_m: float
+    wall_m: float = 0.01
+    drop_clearance_m: float = 0.03
+    drop_yaws_rad: tuple[float, ...] = (0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2)
+
+    @property
+    def outer_size_m(self) -> tuple[float, float, float]:
+        """(x, y, z) outer sizes, metres."""
+        return (self.inner_size_m[0] + 2 * self.wall_m, self.inner_size_m[1] + 2 * self.wall_m, self.height_m)
+
+    def obstacle(self) -> EstimatedObject:
+        """The bin for the collision scene: a solid box of its outer size standing on the table."""
+        return EstimatedObject(BIN, box_model(BIN, self.outer_size_m), make_transform(np.eye(3), [*self.centre_m, self.height_m / 2]))
+
+    def holds(self, points: np.ndarray) -> np.ndarray:
+        """Which of ``points`` (N, 3) base frame, metres, lie inside the bin: within its inner walls, below its rim. (N,) bool."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        d = np.abs(pts[:, :2] - np.asarray(self.centre_m))
+        return (d[:, 0] <= self.inner_size_m[0] / 2) & (d[:, 1] <= self.inner_size_m[1] / 2) & (pts[:, 2] <= self.height_m)
+
+
+def box_model(name: str, size: Sequence[float]) -> ObjectModel:
+    """A plain box (x, y, z) metres centred at its origin, as an :class:`ObjectModel` for the collision scene."""
+    h = np.asarray(size, dtype=np.float64) / 2
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * h
+    # two triangles per side, counter-clockwise seen from outside (corner index = 4x + 2y + z)
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    normals = corners / np.linalg.norm(corners, axis=1, keepdims=True)
+    grey = Material(vertex_colors=np.full((8, 3), 128, np.uint8))
+    return ObjectModel(name, corners, faces, normals, None, grey, grey, size=np.asarray(size, dtype=np.float64))
+
+
 @dataclass
 class InteractionResult:
     """How a grasp-and-place ended.
 
     Attributes:
-        success: True when the object was picked, turned and placed at a new free spot.
+        success: True when the object was picked, turned and placed at a new free spot (or dropped over the bin).
         reason: one of :data:`REASONS` (``"ok"`` on success).
         times: seconds per stage: ``select`` (IK and collision checks), ``plan``, ``execute``, ``total``.
         grasp_index: index into the given grasps of the one executed (None if none was).
-        place_pose: (4, 4) intended ``T_base_obj`` of the placed object (None if not placed).
+        place_pose: (4, 4) intended ``T_base_obj`` of the placed object (None if not placed; over the bin, where it was let go).
         rejected: how many grasp candidates failed at each stage (``"no IK"``, ``"collision"``, ...).
         rotated_rad: the in-hand turn of the last joint that was executed, radians.
         width_m: gripper width after closing, metres (NaN if it never closed).
@@ -198,8 +261,8 @@ def place_pose(hull: np.ndarray, T_base_obj: np.ndarray, xy: Sequence[float], ya
 
 def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, target: EstimatedObject,
                     grasps: Sequence[Grasp], others: Sequence[EstimatedObject], rng: np.random.Generator,
-                    settings: GraspPlaceSettings = GraspPlaceSettings()) -> InteractionResult:
-    """Pick ``target`` with one of ``grasps``, turn it in the hand, place it at a random free spot.
+                    settings: GraspPlaceSettings = GraspPlaceSettings(), into_bin: Bin | None = None) -> InteractionResult:
+    """Pick ``target`` with one of ``grasps``, turn it in the hand, place it at a random free spot (or drop it into ``into_bin``).
 
     Args:
         robot: the arm (only its interface is used).
@@ -210,10 +273,12 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
         others: the other objects at their estimated poses (names distinct from the target's).
         rng: random place spots and yaws.
         settings: see :class:`GraspPlaceSettings`.
+        into_bin: drop the object over this bin instead of placing it on the table (None: place).
     """
     t0 = time.perf_counter()
     times = {"select": 0.0, "plan": 0.0, "execute": 0.0, "total": 0.0}
     scene = planner.scene
+    fixed = [into_bin.obstacle()] if into_bin is not None else []
     q_home = np.asarray(settings.view_joints if settings.view_joints is not None else robot.joint_positions(), dtype=np.float64)
 
     def done(success: bool, reason: str, **kw) -> InteractionResult:
@@ -222,11 +287,11 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
 
     scene.detach()
     scene.set_fingers(OPEN_WIDTH_M)
-    scene.set_objects([*others, target])
+    scene.set_objects([*others, target, *fixed])
     choice, rejected = choose_grasp(robot, planner, target, grasps, settings, times)
     if choice is None:
         reason = max(rejected, key=lambda r: _STAGE.get(r, 0)) if rejected else "no grasp"
-        scene.set_objects([*others, target])
+        scene.set_objects([*others, target, *fixed])
         return done(False, reason, rejected=dict(rejected))
     kw = {"grasp_index": choice.index, "rejected": dict(rejected)}
     s, ps = settings, planner.settings
@@ -242,12 +307,12 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
         robot.gripper_open()
         robot.execute_trajectory(time_cartesian(choice.approach[::-1], s.pregrasp_distance_m, ps, s.cartesian), ps.dt_s)
         times["execute"] += time.perf_counter() - t
-        scene.set_objects([*others, target])
+        scene.set_objects([*others, target, *fixed])
         kw["returned"] = _return(robot, planner, q_home, times)
         return done(False, "slipped", **kw)
     robot.execute_trajectory(time_cartesian(choice.lift, s.lift_height_m, ps, s.cartesian), ps.dt_s)
     times["execute"] += time.perf_counter() - t
-    scene.set_objects(others)
+    scene.set_objects([*others, *fixed])
     scene.set_fingers(width)
     scene.attach(target.model, choice.T_grasp_obj)
     if robot.gripper_width() < s.held_width_m:
@@ -268,10 +333,18 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
 
     # -- place ----------------------------------------------------------------------------
     q = robot.joint_positions()
+    if into_bin is not None:
+        t = time.perf_counter()
+        drop = _find_drop(robot, planner, target, choice, into_bin, q)
+        times["select"] += time.perf_counter() - t
+        if drop is not None:
+            success, reason, placed = _drop(robot, planner, drop, others, fixed, q_home, times, settings)
+            return done(success, reason, **kw, **placed)
     t = time.perf_counter()
-    found = _find_place(robot, workspace, planner, target, choice, others, q, rng, settings)
+    found = _find_place(robot, workspace, planner, target, choice, others, q, rng, settings) if into_bin is None else None
     times["select"] += time.perf_counter() - t
     placed_off = found is None
+    missed = "no drop" if into_bin is not None else "placed off"
     if placed_off:  # put it back where it came from: that spot was free and is reachable
         found = _return_spot(robot, planner, target, choice, q, settings)
     if found is None:
@@ -283,9 +356,9 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
         scene.detach()
         robot.execute_trajectory(time_cartesian(choice.lift, s.lift_height_m, ps, s.cartesian), ps.dt_s)
         scene.set_fingers(OPEN_WIDTH_M)
-        scene.set_objects([*others, target])
+        scene.set_objects([*others, target, *fixed])
         kw["returned"] = _return(robot, planner, q_home, times)
-        return done(False, "placed off", **kw)
+        return done(False, missed, **kw)
     T_place, plan, lower = found
     times["plan"] += plan.time_s
     t = time.perf_counter()
@@ -293,13 +366,13 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
     if robot.gripper_width() < s.held_width_m:
         reason = "slipped"
     else:
-        reason = "placed off" if placed_off else "ok"
+        reason = missed if placed_off else "ok"
     robot.execute_trajectory(time_cartesian(lower, s.lift_height_m, ps, s.cartesian), ps.dt_s)
     robot.gripper_open()
     scene.detach()
     scene.set_fingers(OPEN_WIDTH_M)
     placed = EstimatedObject(target.name, target.model, T_place)
-    scene.set_objects([*others, placed])
+    scene.set_objects([*others, placed, *fixed])
     robot.execute_trajectory(time_cartesian(lower[::-1], s.lift_height_m, ps, s.cartesian), ps.dt_s)
     times["execute"] += time.perf_counter() - t
     kw["returned"] = _return(robot, planner, q_home, times)
@@ -443,6 +516,53 @@ def _find_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, targ
         if tries >= s.place_tries:
             break
     return None
+
+
+def _find_drop(robot: Robot, planner: MotionPlanner, target: EstimatedObject, choice: GraspChoice, into_bin: Bin,
+               q: np.ndarray):
+    """(T_base_obj (4, 4) where the object is let go, plan there) over the bin's middle, or None when none is reachable.
+
+    The hand keeps how it holds the object after the lift, turned about the vertical by each of
+    ``into_bin.drop_yaws_rad`` in turn. The planner's scene must hold the others, the bin and the
+    object in the hand.
+    """
+    hull = planner.scene.hull(target.model)
+    R_now = robot.forward_kinematics(q, frame="grasp")[:3, :3]
+    R_grasp_obj = choice.T_grasp_obj[:3, :3]
+    for yaw in into_bin.drop_yaws_rad:
+        R_base_obj = rot_z(yaw) @ R_now @ R_grasp_obj
+        v = hull @ R_base_obj.T
+        middle = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        t = np.array([into_bin.centre_m[0] - middle[0], into_bin.centre_m[1] - middle[1],
+                      into_bin.height_m + into_bin.drop_clearance_m - v[:, 2].min()])
+        T_obj = make_transform(R_base_obj, t)
+        T_grasp = T_obj @ invert(choice.T_grasp_obj)
+        try:
+            q_drop = robot.inverse_kinematics(T_grasp, frame="grasp", q_start=q)
+        except Unreachable:
+            continue
+        plan = planner.plan(q, q_drop)
+        if plan.ok:
+            return T_obj, plan
+    return None
+
+
+def _drop(robot: Robot, planner: MotionPlanner, drop, others: Sequence[EstimatedObject], fixed: Sequence[EstimatedObject],
+          q_home: np.ndarray, times: dict[str, float], s: GraspPlaceSettings) -> tuple[bool, str, dict]:
+    """Carry the held object over the bin, let go, go back to the view pose: (success, reason, result fields)."""
+    T_obj, plan = drop
+    scene = planner.scene
+    times["plan"] += plan.time_s
+    t = time.perf_counter()
+    robot.execute_trajectory(plan.path, plan.dt)
+    held = robot.gripper_width() >= s.held_width_m
+    robot.gripper_open()
+    times["execute"] += time.perf_counter() - t
+    scene.detach()
+    scene.set_fingers(OPEN_WIDTH_M)
+    scene.set_objects([*others, *fixed])
+    returned = _return(robot, planner, q_home, times)
+    return held, "ok" if held else "slipped", {"place_pose": T_obj, "returned": returned}
 
 
 def _return_spot(robot: Robot, planner: MotionPlanner, target: EstimatedObject, choice: GraspChoice, q: np.ndarray,

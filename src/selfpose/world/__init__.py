@@ -13,10 +13,23 @@ the errors or the config stays cheap.
 
 from __future__ import annotations
 
-from selfpose.world.config import CameraConfig, LightConfig, PhysicsConfig, RobotConfig, RobotImperfections, SensorConfig, TableConfig, WorkspaceConfig, WorldConfig, noiseless
+from selfpose.world.config import (
+    BinConfig,
+    CameraConfig,
+    LightConfig,
+    PhysicsConfig,
+    RobotConfig,
+    RobotImperfections,
+    SensorConfig,
+    TableConfig,
+    WorkspaceConfig,
+    WorldConfig,
+    noiseless,
+)
 from selfpose.world.errors import UnknownObject, UnreachablePose, WorkspaceFull, WorldError
 
 __all__ = [
+    "BinConfig",
     "CameraConfig",
     "LightConfig",
     "PhysicsConfig",

@@ -277,6 +277,33 @@ class WorkspaceConfig:
 
 
 @dataclass(frozen=True)
+class BinConfig:
+    """An open box on the table beside the workspace, where the grasping trials drop what they pick.
+
+    Off by default, so that every cell measured before it existed stays the same
+    (the grasping experiment turns it on). Sized so that every quick object fits
+    lying in any way (the largest, cracker_box, is 16 × 6 × 21 cm), and placed
+    where the Panda reaches above its middle holding a standing cracker box
+    (its hand about 0.35 m above the table, 0.6 m from the base).
+
+    Attributes:
+        enabled: put the bin in the cell.
+        centre: (x, y) of the bin's middle on the table top, base frame, metres.
+        inner_size: (x, y) inside sizes, metres.
+        height: rim above the table top, metres (the floor plate included).
+        wall: thickness of the walls and of the floor plate, metres.
+        color: RGBA of the bin, each in [0, 1].
+    """
+
+    enabled: bool = False
+    centre: tuple[float, float] = (0.40, 0.48)
+    inner_size: tuple[float, float] = (0.30, 0.30)
+    height: float = 0.10
+    wall: float = 0.01
+    color: tuple[float, float, float, float] = (0.25, 0.35, 0.55, 1.0)
+
+
+@dataclass(frozen=True)
 class PhysicsConfig:
     """PyBullet stepping.
 
@@ -307,6 +334,7 @@ class WorldConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     table: TableConfig = field(default_factory=TableConfig)
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    bin: BinConfig = field(default_factory=BinConfig)
     light: LightConfig = field(default_factory=LightConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     seed: int = 0

@@ -108,6 +108,7 @@ class Scene:
         p.setTimeStep(config.physics.time_step, physicsClientId=c)
         p.setPhysicsEngineParameter(numSolverIterations=config.physics.solver_iterations, physicsClientId=c)
         self._load_cell()
+        self.bin = self._load_bin() if config.bin.enabled else None
         self.robot = p.loadURDF(str(PANDA_URDF), basePosition=(0, 0, 0), useFixedBase=True,
                                 flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         rc = config.robot
@@ -149,6 +150,27 @@ class Scene:
         self.floor = p.createMultiBody(0, col, vis, basePosition=(t.x_min + depth / 2, 0, -t.height - 0.01),
                                        physicsClientId=c)
         p.changeVisualShape(self.floor, -1, textureUniqueId=self._texture(png), physicsClientId=c)
+
+    def _load_bin(self) -> int:
+        """The open box of :class:`~selfpose.world.config.BinConfig`: a floor plate and four walls, one static body."""
+        c, b = self.client, self.config.bin
+        (ix, iy), w, h = b.inner_size, b.wall, b.height
+        ox, oy = ix + 2 * w, iy + 2 * w
+        # (half extents, centre) of each plate in the bin's frame, whose origin is the middle of its bottom
+        plates = [((ox / 2, oy / 2, w / 2), (0.0, 0.0, w / 2)),
+                  ((w / 2, oy / 2, h / 2), ((ox - w) / 2, 0.0, h / 2)),
+                  ((w / 2, oy / 2, h / 2), (-(ox - w) / 2, 0.0, h / 2)),
+                  ((ix / 2, w / 2, h / 2), (0.0, (oy - w) / 2, h / 2)),
+                  ((ix / 2, w / 2, h / 2), (0.0, -(oy - w) / 2, h / 2))]
+        half = [list(e) for e, _ in plates]
+        centres = [list(t) for _, t in plates]
+        col = p.createCollisionShapeArray([p.GEOM_BOX] * len(plates), halfExtents=half, collisionFramePositions=centres,
+                                          physicsClientId=c)
+        vis = p.createVisualShapeArray([p.GEOM_BOX] * len(plates), halfExtents=half, visualFramePositions=centres,
+                                       rgbaColors=[list(b.color)] * len(plates), physicsClientId=c)
+        body = p.createMultiBody(0, col, vis, basePosition=(b.centre[0], b.centre[1], 0.0), physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=self.config.table.friction, physicsClientId=c)
+        return body
 
     # -- time ----------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
