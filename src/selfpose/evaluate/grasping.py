@@ -19,11 +19,14 @@ Protocol (:func:`grasping_trials`), as the paper runs it on the real robot:
   configuration, never from the world's truth); no in-hand turn;
 - the world's oracle judges: the trial succeeds when the object ends in the bin
   (its middle within the inner walls, its lowest point below the rim). A grasp
-  that let go over the bin but whose object landed elsewhere is ``"dropped"``;
-  other failures carry the grasp's reason (``"no IK"``, ``"collision"``,
-  ``"no plan"``, ``"slipped"``, ``"no drop"``, ...) or ``"robot refused"``;
+  that let go over the bin but whose object landed elsewhere is ``"dropped"``,
+  one that binned another object instead (a pose on the wrong object) is
+  ``"wrong object"``; other failures carry the grasp's reason (``"no IK"``,
+  ``"collision"``, ``"no plan"``, ``"slipped"``, ``"no drop"``, ...) or
+  ``"robot refused"``;
 - then a person takes the object away (from the bin, or wherever it ended), so
-  every object gets exactly one trial and the next trial sees what is left.
+  every object gets one trial and the next trial sees what is left; an object
+  binned by another's trial is taken out with it and gets no trial of its own.
 
 Times per trial: ``init_s`` is wall clock from the capture of the trial's frame
 until the target's pose passed (re-evaluation of every object included);
@@ -60,10 +63,10 @@ from selfpose.interaction.planning import CollisionScene, EstimatedObject, Motio
 from selfpose.interfaces import Camera, CommandRefused, Frame, Robot, Workspace
 from selfpose.objects.model import ObjectModel
 from selfpose.world.config import BinConfig, WorldConfig
-from selfpose.world.factory import make_world
+from selfpose.world.factory import SimWorld, make_world
 
 #: the reasons a trial can fail with, besides the grasp's own (interaction.grasp_place.REASONS)
-TRIAL_REASONS = ("ok", "init timeout", "dropped", "robot refused")
+TRIAL_REASONS = ("ok", "init timeout", "dropped", "wrong object", "robot refused")
 #: the paper's Table II (real robot, 30 trials): success %, init time per object mean and std (s), init + grasp (s)
 PAPER = {
     "synthetic only": {"success_pct": 46.7, "init_s": 10.04, "init_std_s": 15.98, "init_grasp_s": 21.27},
@@ -90,7 +93,8 @@ class GraspingSettings:
         objects_per_scene: objects put out per scene (one trial each).
         trials: stop after this many trials (None: every object of every scene).
         init_budget_s: wall clock one object's initialization may take before the trial fails, seconds.
-        obstacle_budget_s: wall clock to re-initialize each failed neighbour (an obstacle), seconds.
+        obstacle_budget_s: wall clock to re-initialize each failed neighbour (an obstacle), seconds (measured: with
+            15 s, a neighbour that kept failing cost 25 s of every trial; most pass within a run or two, 3-5 s).
         init_attempts: filter runs per initialization call, at most (the budget usually ends it first).
         objects: the pool scenes are drawn from (None: the networks' objects).
         seed: scenes, layouts, the world and the grasps' random choices.
@@ -106,7 +110,7 @@ class GraspingSettings:
     objects_per_scene: int = 5
     trials: int | None = None
     init_budget_s: float = 45.0
-    obstacle_budget_s: float = 15.0
+    obstacle_budget_s: float = 5.0  # one or two filter runs here; a neighbour never verified is left out of the planner's scene
     init_attempts: int = 100
     objects: tuple[str, ...] | None = None
     seed: int = 0
@@ -345,7 +349,8 @@ class GraspingResult:
 
     def summary(self) -> dict[str, float]:
         return {"trials": len(self.trials), "success_pct": 100 * self.success_rate, "init_s": _mean(self.init_times()),
-                "init_std_s": _std(self.init_times()), "init_grasp_s": _mean(self.total_times()), "grasp_s": _mean(self.grasp_times())}
+                "init_std_s": _std(self.init_times()), "init_grasp_s": _mean(self.total_times()), "grasp_s": _mean(self.grasp_times()),
+                "obstacles_s": _mean(np.array([t.obstacles_s for t in self.trials]))}
 
 
 def scene_objects(pool: Sequence[str], count: int, seed: int, scene: int) -> list[str]:
@@ -419,7 +424,7 @@ def grasping_trials(perception, catalog, settings: GraspingSettings = GraspingSe
     return GraspingResult(label, trials, time.perf_counter() - t_start, _settings_record(s))
 
 
-def _trial(world, runner: TrialRunner, scene: int, target: str, into_bin: Bin, hulls: Mapping[str, np.ndarray],
+def _trial(world: SimWorld, runner: TrialRunner, scene: int, target: str, into_bin: Bin, hulls: Mapping[str, np.ndarray],
            rng: np.random.Generator) -> Trial:
     """Run one trial with the robot side, then judge it from the world's truth and take the object away."""
     iid = next(o.instance_id for o in world.oracle.objects() if o.name == target)
@@ -437,18 +442,18 @@ def _trial(world, runner: TrialRunner, scene: int, target: str, into_bin: Bin, h
         T = world.oracle.T_base_obj(iid)
         trial.success = in_bin(into_bin, runner.models[target], T, hulls[target])
         trial.detail["final_xyz_m"] = [round(float(x), 4) for x in T[:3, 3]]
-        if trial.success:
-            trial.reason = "ok"
-        elif attempt.refused:
-            trial.reason, trial.detail["error"] = "robot refused", attempt.refused
-        else:
-            trial.reason = "dropped" if g.reason == "ok" else g.reason
+    binned = [o for o in world.oracle.objects() if o.instance_id != iid and in_bin(into_bin, o.model, world.oracle.T_base_obj(o.instance_id), hulls.get(o.name))]
+    if binned:
+        trial.detail["also_binned"] = [o.name for o in binned]
+    if trial.success:
+        trial.reason = "ok"
+    elif attempt.refused:
+        trial.reason, trial.detail["error"] = "robot refused", attempt.refused
+    elif attempt.grasp is not None:
+        trial.reason = ("wrong object" if binned else "dropped") if attempt.grasp.reason == "ok" else attempt.grasp.reason
     # a person empties the bin and takes the target away, wherever it ended
-    for o in world.oracle.objects():
-        if o.instance_id == iid or in_bin(into_bin, o.model, world.oracle.T_base_obj(o.instance_id), hulls.get(o.name)):
-            if o.instance_id != iid:
-                trial.detail.setdefault("also_binned", []).append(o.name)
-            world.workspace.remove(o.instance_id)
+    for iid_gone in [iid, *(o.instance_id for o in binned)]:
+        world.workspace.remove(iid_gone)
     return trial
 
 
