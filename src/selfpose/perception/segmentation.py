@@ -21,6 +21,9 @@ from torch import nn
 
 from selfpose.perception.hough import Detection, hough_voting
 
+#: a target label the losses skip (pixels of collected images that no label explains, see selfpose.data.collected)
+IGNORE_LABEL = -1
+
 
 @dataclass(frozen=True)
 class SegmentationNetConfig:
@@ -82,21 +85,36 @@ class SegmentationNet(nn.Module):
         ``SegmentationTraining.half_resolution_loss``).
         """
         size = x.shape[-2:]
-        x = x - self.mean
-        skips = [self.stem(x)]
-        for down in self.down:
-            skips.append(down(F.max_pool2d(skips[-1], 2)))
-        y = skips.pop()
-        for up in self.up:
-            skip = skips.pop()
-            y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            y = up(torch.cat([y, skip], dim=1))
+        y = self.decoder_features(x)[-1]
+
         def full(t: torch.Tensor) -> torch.Tensor:
             return F.interpolate(t, size=size, mode="bilinear", align_corners=False) if full_size else t
 
         direction = F.normalize(full(self.head_dir(y)), dim=1, eps=1e-6)
         depth = F.softplus(full(self.head_depth(y))) + 0.05
         return {"logits": full(self.head_cls(y)), "direction": direction, "depth": depth}
+
+    def decoder_features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The decoder's feature maps of input ``x`` (B, 3 or 4, H, W), coarsest first.
+
+        Entry k has ``width · 2**(stages − 1 − k)`` channels at 1 / 2**(stages − k)
+        of the input's size (exactly so where H and W are multiples of
+        2**(stages + 1), as :func:`predict` pads them); the last, at half
+        resolution, is what the three heads read. Other heads (PoseCNN's rotation
+        regression, :mod:`selfpose.perception.rotation_head`) pool from them.
+        """
+        x = x - self.mean
+        skips = [self.stem(x)]
+        for down in self.down:
+            skips.append(down(F.max_pool2d(skips[-1], 2)))
+        y = skips.pop()
+        out = []
+        for up in self.up:
+            skip = skips.pop()
+            y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            y = up(torch.cat([y, skip], dim=1))
+            out.append(y)
+        return out
 
 
 def segmentation_loss(
@@ -110,14 +128,14 @@ def segmentation_loss(
 
     Args:
         out: the network's output.
-        labels: (B, H, W) int64 class per pixel (0 background).
+        labels: (B, H, W) int64 class per pixel (0 background, :data:`IGNORE_LABEL` skipped).
         directions: (B, 2, H, W) target unit vectors (zero on background).
         centre_depth: (B, H, W) target centre depth in metres (ignored on background).
         class_weights: (C+1,) cross-entropy weights (background is most pixels).
 
     Returns ``{"total", "class", "direction", "depth"}``.
     """
-    ce = F.cross_entropy(out["logits"], labels, weight=class_weights)
+    ce = F.cross_entropy(out["logits"], labels, weight=class_weights, ignore_index=IGNORE_LABEL)
     fg = (labels > 0).unsqueeze(1).float()
     n = fg.sum().clamp(min=1.0)
     l_dir = (F.smooth_l1_loss(out["direction"], directions, reduction="none", beta=0.1) * fg).sum() / (2 * n)

@@ -10,14 +10,16 @@ checkpoint files and loads them with :func:`selfpose.perception.models.load_mode
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from selfpose.objects.catalog import Catalog
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.models import PerceptionModels, load_models
 from selfpose.train.autoencoder import autoencoder_meta, train_autoencoder
+from selfpose.train.loop import synthetic_provenance
 from selfpose.train.profiles import Profile
+from selfpose.train.registry import ModelSet, RegistryError, get_set, newest_set, register
 from selfpose.train.segmentation import segmentation_meta, train_segmentation
 from selfpose.train.store import network_dir
 
@@ -48,7 +50,9 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
         train_segmentation(models, profile.segmentation, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
         for model in models:
             train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-        return load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
+        perception = load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
+        register_synthetic(profile, catalog, cache_dir)
+        return perception
     finally:
         if own:
             renderer.release()
@@ -64,6 +68,60 @@ def load_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progr
         codebook_step_deg=profile.codebook.step_deg,
         expect_segmentation=segmentation_meta(models, profile.segmentation, profile.seed),
         expect_autoencoders={m.name: autoencoder_meta(m, profile.autoencoder, profile.seed) for m in models},
+        cache_dir=cache_dir,
+        renderer=renderer,
+        progress=progress,
+    )
+
+
+def synthetic_set_name(profile: Profile) -> str:
+    return f"{profile.name}-synthetic"
+
+
+def register_synthetic(profile: Profile, catalog: Catalog, cache_dir=None) -> ModelSet:
+    """Record the profile's synthetic-only networks in the registry as ``<profile>-synthetic`` (once; its time kept)."""
+    models = profile_models(profile, catalog)
+    entry = ModelSet(
+        name=synthetic_set_name(profile), profile=profile.name,
+        segmentation=str(segmentation_checkpoint(profile, models, cache_dir)),
+        autoencoders={m.name: str(autoencoder_checkpoint(profile, m, cache_dir)) for m in models},
+        codebook_step_deg=profile.codebook.step_deg, parent=None, data=synthetic_provenance(profile.seed)["data"],
+        settings={"segmentation": asdict(profile.segmentation), "autoencoder": asdict(profile.autoencoder)},
+        steps={"segmentation": profile.segmentation.steps, **{f"autoencoder {m.name}": profile.autoencoder.steps for m in models}},
+    )
+    try:
+        old = get_set(entry.name, cache_dir)
+        if (old.segmentation, old.autoencoders) == (entry.segmentation, entry.autoencoders):
+            return old
+    except RegistryError:
+        pass
+    return register(entry, cache_dir)
+
+
+def resolve_set(profile: Profile, name: str | None, catalog: Catalog, cache_dir=None) -> ModelSet:
+    """The model set ``name``, or the newest of the profile (registering its synthetic networks if trained but unrecorded).
+
+    RegistryError if there is none, CheckpointError-free: loading checks the files.
+    """
+    if name:
+        return get_set(name, cache_dir)
+    newest = newest_set(profile.name, cache_dir)
+    if newest is not None:
+        return newest
+    models = profile_models(profile, catalog)
+    if segmentation_checkpoint(profile, models, cache_dir).is_file():
+        return register_synthetic(profile, catalog, cache_dir)
+    raise RegistryError(f"no networks of the {profile.name} profile yet: train them with `selfpose train perception --profile {profile.name}`")
+
+
+def load_set(model_set: ModelSet, catalog: Catalog, *, cache_dir=None, progress: bool = False, renderer=None) -> PerceptionModels:
+    """Load a registered set (building codebooks of new weights); CheckpointError if a file is missing or does not fit."""
+    names = list(model_set.autoencoders)
+    return load_models(
+        model_set.segmentation,
+        model_set.autoencoders,
+        {n: catalog.get(n) for n in names},
+        codebook_step_deg=model_set.codebook_step_deg,
         cache_dir=cache_dir,
         renderer=renderer,
         progress=progress,

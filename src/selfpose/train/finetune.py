@@ -1,0 +1,258 @@
+"""Self-supervised fine-tuning (paper III-E): the networks learn from the frames the robot labelled itself.
+
+Each network continues from its parent's weights through the shared training
+loop (:func:`selfpose.train.loop.run_training`), on batches that mix collected
+and synthetic data in a settable ratio (``FinetuneSettings.real_fraction``), so
+that a few hundred real images do not make it forget what synthetic data taught:
+
+- the segmentation network: whole collected images
+  (:class:`~selfpose.data.collected.CollectedScenes`) with class maps, centre
+  directions and depths from the self-made labels; pixels no label explains and
+  the depth cannot place are skipped by the losses;
+- each auto-encoder: the real RoI at the labelled pose, cut and masked as the
+  particle filter cuts it, against the clean rendering at that pose (what its
+  codebook holds). A new codebook follows from the new weights when loaded.
+
+A fine-tuned checkpoint is cached by its parent's weights, the data's content
+hash and the settings, like every network, so an interrupted fine-tuning resumes
+and a repeated one returns at once. :func:`finetune_perception` fine-tunes a
+whole registered model set and registers the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from selfpose.data.bop import read_image, read_mask
+from selfpose.data.collected import CollectedScenes, image_refs, label_records, scenes_hash
+from selfpose.data.roi_views import RoiViews
+from selfpose.data.synthetic import SyntheticScenes
+from selfpose.objects.model import ObjectModel
+from selfpose.perception.autoencoder import Autoencoder, AutoencoderConfig, bootstrapped_l2
+from selfpose.perception.checkpoint import load_checkpoint, load_state
+from selfpose.perception.codebook import weights_hash
+from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND
+from selfpose.perception.roi import RoiCamera, roi_rotation, roi_tensor
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss
+from selfpose.train.loop import run_training
+from selfpose.train.precision import channels_last, resolve
+from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
+from selfpose.train.registry import ModelSet, register
+from selfpose.train.segmentation import BACKGROUND_WEIGHT, batch_tensors
+from selfpose.train.store import network_dir
+
+#: the synthetic stream of fine-tuning is another one than the parent's training saw
+SYNTHETIC_SEED_OFFSET = 7_919
+
+
+def _collected_provenance(parent_hash: str, scenes: list[Path], images: int, settings: FinetuneSettings, seed: int) -> dict:
+    return {
+        "parent": parent_hash,
+        "data": {"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images,
+                 "real_fraction": settings.real_fraction, "synthetic_seed": seed + SYNTHETIC_SEED_OFFSET},
+    }
+
+
+def _finetune_meta(parent_meta: dict, parent_hash: str, scenes: list[Path], settings: dict, seed: int) -> dict:
+    """The parent's metadata (so the network loads as its parent does) plus what fine-tuning added."""
+    return {**parent_meta, "finetune": {"parent": parent_hash, "data": scenes_hash(scenes), "settings": settings, "seed": seed}}
+
+
+# -- the segmentation network ------------------------------------------------------------------
+
+class MixedSceneBatches:
+    """Batch ``i``: ``n_real`` collected images drawn by ``(seed, i)``, the rest synthetic scenes of the stream."""
+
+    def __init__(self, synthetic: SyntheticScenes, real: CollectedScenes, batch_size: int, real_fraction: float, use_depth: bool, seed: int):
+        self.synthetic, self.real = synthetic, real
+        self.batch_size = int(batch_size)
+        self.n_real = min(self.batch_size, max(1, round(real_fraction * self.batch_size))) if real_fraction > 0 else 0
+        self.use_depth = use_depth
+        self.seed = int(seed)
+
+    def __call__(self, i: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng((self.seed, int(i)))
+        real = [self.real.sample(int(k)) for k in rng.choice(len(self.real), self.n_real, replace=len(self.real) < self.n_real)]
+        n_syn = self.batch_size - self.n_real
+        synthetic = [self.synthetic.sample(i * n_syn + b, visibility=False) for b in range(n_syn)]
+        return batch_tensors(real + synthetic, self.use_depth)
+
+
+def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], seed: int, renderer=None) -> MixedSceneBatches:
+    """The fine-tuning batches (a picklable factory for :mod:`selfpose.train.prefetch`)."""
+    synthetic = SyntheticScenes(models, cfg.synthetic, seed=seed + SYNTHETIC_SEED_OFFSET, renderer=renderer)
+    real = CollectedScenes(scenes, [m.name for m in models], (cfg.synthetic.width, cfg.synthetic.height))
+    return MixedSceneBatches(synthetic, real, cfg.batch_size, settings.real_fraction, cfg.use_depth, seed)
+
+
+def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], *,
+                          seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None) -> Path:
+    """Fine-tune the segmentation checkpoint ``parent`` on collected ``scenes`` mixed with synthetic ones; returns the new checkpoint."""
+    ckpt = load_checkpoint(parent, SEGMENTATION_KIND)
+    net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
+    load_state(net, ckpt, parent)
+    if ckpt.meta.get("classes") != [m.name for m in models]:
+        raise ValueError(f"{parent} segments {ckpt.meta.get('classes')}, not {[m.name for m in models]}")
+    parent_hash = weights_hash(net)
+    own = {k: v for k, v in asdict(settings).items() if not k.startswith("autoencoder")}
+    meta = _finetune_meta(ckpt.meta, parent_hash, scenes, own, seed)
+    out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{SEGMENTATION_KIND}-finetuned", meta)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    precision = resolve(cfg.precision)
+    weights = torch.ones(len(models) + 1)
+    weights[0] = BACKGROUND_WEIGHT
+
+    def loss(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
+        return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
+
+    torch.manual_seed(seed)
+    return run_training(
+        kind=SEGMENTATION_KIND, meta=meta, ckpt_path=out_dir / "segmentation.pt", net=net, lr=settings.segmentation_lr,
+        steps=settings.segmentation_steps, checkpoint_every=cfg.checkpoint_every,
+        batches=partial(mixed_scene_batches, models, cfg, settings, list(scenes), seed), loss=loss,
+        title=f"fine-tune segmentation ({len(image_refs(scenes))} real images)", progress=progress, precision=precision,
+        renderer=renderer, prefetch=cfg.prefetch,
+        provenance=_collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed),
+    )
+
+
+# -- the auto-encoders -------------------------------------------------------------------------
+
+@dataclass
+class RealRois:
+    """One object's collected labels as auto-encoder pairs: masked real RoIs and clean renderings, (N, S, S, 3) uint8."""
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    rotations: np.ndarray  # (N, 3, 3) R_roi_obj
+
+    def __len__(self) -> int:
+        return len(self.inputs)
+
+
+def real_rois(model: ObjectModel, camera: RoiCamera, scenes: list[Path], views: RoiViews, min_visible: float) -> RealRois:
+    """Every label of ``model`` at least ``min_visible`` visible, cut as inference cuts it, with its target rendering."""
+    inputs, rotations = [], []
+    images: dict[tuple[Path, int], tuple] = {}
+    for rec in label_records(scenes, model.name):
+        if rec.visib_fract < min_visible:
+            continue
+        key = (rec.scene, rec.image_id)
+        if key not in images:
+            images = {key: read_image(rec.scene, rec.image_id)}  # labels come image by image: keep one
+        rgb, _, K = images[key]
+        u, v, z = K @ rec.T_cam_obj[:3, 3]
+        u, v = u / z, v / z
+        mask = read_mask(rec.scene, rec.image_id, rec.index, visible=True)
+        inputs.append(camera.crop(rgb, K, u, v, float(rec.T_cam_obj[2, 3]), mask=mask))
+        rotations.append(roi_rotation(K, u, v, rec.T_cam_obj[:3, :3]))
+    s = camera.size
+    if not inputs:
+        return RealRois(np.zeros((0, s, s, 3), np.uint8), np.zeros((0, s, s, 3), np.uint8), np.zeros((0, 3, 3)))
+    R = np.stack(rotations)
+    targets = np.concatenate([views.clean(R[k:k + 256]) for k in range(0, len(R), 256)])
+    return RealRois(np.stack(inputs), targets, R)
+
+
+class MixedRoiBatches:
+    """Batch ``i``: ``n_real`` real pairs (brightness-jittered) drawn by ``(seed, i)``, the rest synthetic pairs."""
+
+    def __init__(self, views: RoiViews, real: RealRois, batch_size: int, real_fraction: float, jitter: float, seed: int):
+        self.views, self.real = views, real
+        self.batch_size = int(batch_size)
+        self.n_real = min(self.batch_size, max(1, round(real_fraction * self.batch_size))) if real_fraction > 0 and len(real) else 0
+        self.jitter = float(jitter)
+        self.seed = int(seed)
+
+    def __call__(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng((self.seed, int(i), 2))
+        k = rng.choice(len(self.real), self.n_real, replace=len(self.real) < self.n_real) if self.n_real else np.zeros(0, int)
+        gain = rng.uniform(1 - self.jitter, 1 + self.jitter, (len(k), 1, 1, 1))
+        real_in = np.clip(self.real.inputs[k].astype(np.float32) * gain, 0, 255).astype(np.uint8)
+        syn_in, syn_target, syn_R = self.views.batch(i, self.batch_size - self.n_real)
+        return (np.concatenate([real_in, syn_in]), np.concatenate([self.real.targets[k], syn_target]),
+                np.concatenate([self.real.rotations[k], syn_R]))
+
+
+def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTraining, settings: FinetuneSettings, scenes: list[Path], *,
+                         seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None) -> tuple[Path, int]:
+    """Fine-tune ``model``'s auto-encoder ``parent`` on its collected labels; returns (checkpoint, real pairs used).
+
+    With no usable label of the object the parent is returned unchanged (0 pairs).
+    """
+    from selfpose.render.renderer import Renderer
+
+    ckpt = load_checkpoint(parent, AUTOENCODER_KIND)
+    net_cfg = AutoencoderConfig(**ckpt.meta["net"])
+    net = Autoencoder(net_cfg)
+    load_state(net, ckpt, parent)
+    render_depth = float(ckpt.meta["render_depth"])
+    own_renderer = renderer is None
+    renderer = renderer or Renderer()
+    try:
+        views = RoiViews(model, net_cfg.roi_size, render_depth, seed=seed + SYNTHETIC_SEED_OFFSET, augmentation=cfg.augmentation,
+                         renderer=renderer, reuse_renders=cfg.reuse_renders)
+        usable = sum(1 for rec in label_records(scenes, model.name) if rec.visib_fract >= settings.min_visible)
+        if not usable:
+            return Path(parent), 0
+        parent_hash = weights_hash(net)
+        own = {k: v for k, v in asdict(settings).items() if not k.startswith("segmentation")}
+        meta = _finetune_meta(ckpt.meta, parent_hash, scenes, own, seed)
+        out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{AUTOENCODER_KIND}-{model.name}-finetuned", meta)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        ckpt_path = out_dir / "autoencoder.pt"
+        if ckpt_path.is_file() and load_checkpoint(ckpt_path, AUTOENCODER_KIND, expect_meta=meta).step >= settings.autoencoder_steps:
+            return ckpt_path, usable  # done before: no need to cut the RoIs again
+        real = real_rois(model, views.camera, list(scenes), views, settings.min_visible)
+        precision = resolve(cfg.precision)
+
+        def loss(batch) -> dict[str, torch.Tensor]:
+            inputs, target, _ = batch
+            recon, _ = net(channels_last(roi_tensor(inputs), precision))
+            return {"reconstruction": bootstrapped_l2(recon.float(), roi_tensor(target))}
+
+        batches = MixedRoiBatches(views, real, cfg.batch_size, settings.real_fraction, settings.real_jitter, seed)
+        torch.manual_seed(seed)
+        path = run_training(
+            kind=AUTOENCODER_KIND, meta=meta, ckpt_path=ckpt_path, net=net, lr=settings.autoencoder_lr,
+            steps=settings.autoencoder_steps, checkpoint_every=cfg.checkpoint_every, batches=lambda _renderer: batches, loss=loss,
+            title=f"fine-tune auto-encoder {model.name} ({len(real)} real RoIs)", progress=progress, precision=precision, renderer=renderer,
+            provenance=_collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed),
+        )
+        return path, len(real)
+    finally:
+        if own_renderer:
+            renderer.release()
+
+
+# -- a whole model set ---------------------------------------------------------------------------
+
+def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
+                        settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
+                        renderer=None) -> ModelSet:
+    """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``."""
+    if not scenes:
+        raise ValueError("no collected scenes to fine-tune on")
+    settings = settings or profile.finetune
+    seed = profile.seed if seed is None else seed
+    classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
+    seg = finetune_segmentation(Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, scenes,
+                                seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    aes, pairs = {}, {}
+    for obj, path in parent.autoencoders.items():
+        aes[obj], pairs[obj] = finetune_autoencoder(Path(path), models[obj], profile.autoencoder, settings, scenes, seed=seed,
+                                                    cache_dir=cache_dir, progress=progress, renderer=renderer)
+    images = len(image_refs(scenes))
+    return register(ModelSet(
+        name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
+        codebook_step_deg=parent.codebook_step_deg, parent=parent.name,
+        data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
+        settings={"finetune": asdict(settings), "seed": seed},
+        steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},
+    ), cache_dir)

@@ -1,0 +1,161 @@
+"""Self-supervised fine-tuning on a small collected dataset: targets from self-made labels, lower loss, provenance, registry."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from selfpose.data.bop import dataset_scenes
+from selfpose.data.bop_writer import BopWriter
+from selfpose.data.collected import IGNORE, CollectedScenes, scenes_hash, select_scenes
+from selfpose.data.synthetic import SyntheticConfig
+from selfpose.geometry import intrinsics, make_transform
+from selfpose.objects.catalog import Catalog
+from selfpose.perception.autoencoder import AutoencoderConfig
+from selfpose.perception.checkpoint import load_checkpoint
+from selfpose.perception.models import load_autoencoder, load_segmentation
+from selfpose.perception.segmentation import segmentation_loss
+from selfpose.rotations import rot_x
+from selfpose.train.autoencoder import train_autoencoder
+from selfpose.train.finetune import MixedRoiBatches, finetune_autoencoder, finetune_perception, real_rois
+from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
+from selfpose.train.registry import ModelSet, get_set, list_sets, register
+from selfpose.train.segmentation import batch_tensors, train_segmentation
+
+W, H = 160, 120
+K = intrinsics(150.0, 150.0, 79.5, 59.5)
+NAMES = ("foam_brick", "cracker_box")
+TABLE_M = 0.45  # the camera looks straight down from this height: the table top (base z = 0) is at this depth
+T_BASE_CAM = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, TABLE_M], [0, 0, 0, 1.0]])
+TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
+SEG = SegmentationTraining(steps=4, batch_size=4, width=8, stages=2, checkpoint_every=100, precision="fp32", prefetch=False, synthetic=TINY_SCENES)
+AE = AutoencoderTraining(steps=4, batch_size=8, net=AutoencoderConfig(roi_size=32, code_dim=16, width=8), checkpoint_every=100, precision="fp32")
+FT = FinetuneSettings(segmentation_steps=60, autoencoder_steps=30, real_fraction=0.5, segmentation_lr=2e-3, autoencoder_lr=2e-3, min_visible=0.0)
+
+
+def _label_poses(k: int) -> list[tuple[str, np.ndarray]]:
+    """Objects standing in front of the camera; turned a little differently in each image."""
+    R = rot_x(np.pi) @ rot_x(0.2 * k)
+    return [("foam_brick", make_transform(R, [-0.05, 0.0, 0.40])), ("cracker_box", make_transform(R, [0.06, 0.01, 0.36]))]
+
+
+@pytest.fixture(scope="module")
+def models(cache):
+    catalog = Catalog(cache)
+    return {n: catalog.get(n) for n in NAMES}
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory, models, renderer):
+    """A collected dataset of 2 scenes, 4 images: table at TABLE_M, a patch without depth, a patch of something unlabelled."""
+    root = tmp_path_factory.mktemp("finetune") / "ds"
+    with BopWriter(root, models, renderer=renderer) as writer:
+        for s in range(2):
+            with writer.begin_scene() as scene:
+                for i in range(2):
+                    labels = _label_poses(2 * s + i)
+                    out = renderer.render(K, (W, H), [(models[n], T) for n, T in labels])
+                    depth = np.where(out.depth > 0, out.depth, TABLE_M).astype(np.float32)
+                    depth[:10, :10] = 0.0  # no measurement
+                    depth[-10:, -10:] = TABLE_M - 0.1  # 10 cm above the table, no label: not background
+                    scene.add_image(out.rgb, depth, K, T_BASE_CAM, labels)
+    return root
+
+
+@pytest.fixture(scope="module")
+def parents(tmp_path_factory, models, renderer):
+    folder = tmp_path_factory.mktemp("parents")
+    order = [models[n] for n in NAMES]
+    seg = train_segmentation(order, SEG, out_dir=folder / "seg", progress=False, renderer=renderer)
+    aes = {n: train_autoencoder(models[n], AE, out_dir=folder / n, progress=False, renderer=renderer) for n in NAMES}
+    return seg, aes
+
+
+def test_collected_images_carry_classes_centres_and_ignored_pixels(root):
+    scenes = dataset_scenes(root)
+    data = CollectedScenes(scenes, list(NAMES), (W // 2, H // 2))
+    assert len(data) == 4
+    s = data.sample(0)
+    assert s.rgb.shape == (H // 2, W // 2, 3) and s.labels.shape == (H // 2, W // 2)
+    assert {o.name for o in s.objects} == set(NAMES)
+    for o in s.objects:
+        cls = list(NAMES).index(o.name) + 1
+        assert (s.labels == cls).sum() > 20
+        u, v = o.center  # the centre in the small image's pixels
+        assert 0 <= u < W // 2 and 0 <= v < H // 2
+        assert s.labels[int(round(v)), int(round(u))] in (cls, 0, IGNORE) and s.instances.max() == 2
+    assert (s.labels[:4, :4] == IGNORE).all()  # no depth: ignored, not background
+    assert (s.labels[-4:, -4:] == IGNORE).all()  # above the table, no label: ignored
+    assert (s.labels[20:24, 0:4] == 0).all()  # table: background
+    assert np.allclose(s.K[0, 0], K[0, 0] / 2)
+
+
+def test_scene_selection_is_nested_and_hashed(root):
+    all_scenes = select_scenes(root, 1.0)
+    half = select_scenes(root, 0.5)
+    assert len(all_scenes) == 2 and len(half) == 1 and set(half) <= set(all_scenes)
+    assert scenes_hash(half) != scenes_hash(all_scenes) and scenes_hash(all_scenes) == scenes_hash(list(reversed(all_scenes)))
+    with pytest.raises(ValueError):
+        select_scenes(root, 0.0)
+
+
+def _segmentation_loss_on_real(ckpt, scenes) -> float:
+    net, meta = load_segmentation(ckpt)
+    data = CollectedScenes(scenes, meta["classes"], (TINY_SCENES.width, TINY_SCENES.height))
+    batch = batch_tensors([data.sample(i) for i in range(len(data))], use_depth=True)
+    with torch.no_grad():
+        return float(segmentation_loss(net(batch["rgb"]), batch["labels"], batch["directions"], batch["centre_depth"])["total"])
+
+
+def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(root, models, parents, renderer, tmp_path, monkeypatch):
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    seg, aes = parents
+    parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
+    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+    scenes = dataset_scenes(root)
+    before = _segmentation_loss_on_real(seg, scenes)
+
+    child = finetune_perception(parent, profile, models, scenes, "tiny-r1", progress=False, renderer=renderer)
+
+    assert _segmentation_loss_on_real(child.segmentation, scenes) < 0.8 * before
+    # the registry records what made it; the newest set of the profile is the child
+    assert [s.name for s in list_sets(profile="tiny")] == ["tiny-r1", "tiny-synthetic"]
+    entry = get_set("tiny-r1")
+    assert entry.parent == "tiny-synthetic" and entry.data["hash"] == scenes_hash(scenes) and entry.data["images"] == 4
+    assert entry.steps["segmentation"] == FT.segmentation_steps and entry.data["real_rois"] == {"foam_brick": 4, "cracker_box": 4}
+    # the checkpoints hold the same provenance and load back into the same networks
+    ckpt = load_checkpoint(entry.segmentation, "segmentation")
+    assert ckpt.provenance["data"]["hash"] == scenes_hash(scenes) and ckpt.provenance["parent"] == ckpt.meta["finetune"]["parent"]
+    net, _ = load_segmentation(entry.segmentation)
+    assert all(torch.equal(a, ckpt.model[k]) for k, a in net.state_dict().items())
+    ae, meta = load_autoencoder(entry.autoencoders["cracker_box"])
+    assert meta["provenance"]["data"]["kind"] == "collected" and ae.cfg.roi_size == AE.net.roi_size
+    # fine-tuning again with the same data and settings returns the same files at once
+    again = finetune_perception(parent, profile, models, scenes, "tiny-r1b", progress=False, renderer=renderer)
+    assert again.segmentation == child.segmentation and again.autoencoders == child.autoencoders
+
+
+def test_autoencoder_finetuning_lowers_the_reconstruction_error_of_real_rois(root, models, parents, renderer, tmp_path):
+    from selfpose.data.roi_views import RoiViews
+    from selfpose.perception.autoencoder import bootstrapped_l2
+    from selfpose.perception.roi import roi_tensor
+
+    _, aes = parents
+    scenes = dataset_scenes(root)
+    views = RoiViews(models["cracker_box"], AE.net.roi_size, AE.render_depth, renderer=renderer)
+    pairs = real_rois(models["cracker_box"], views.camera, scenes, views, 0.0)
+    assert len(pairs) == 4 and pairs.inputs.shape == (4, 32, 32, 3) and pairs.inputs.any()
+    batch = MixedRoiBatches(views, pairs, batch_size=8, real_fraction=0.5, jitter=0.1, seed=0)(3)
+    assert batch[0].shape == (8, 32, 32, 3) and batch[2].shape == (8, 3, 3)
+
+    def error(path) -> float:
+        net, _ = load_autoencoder(path)
+        with torch.no_grad():
+            return float(bootstrapped_l2(net(roi_tensor(pairs.inputs))[0], roi_tensor(pairs.targets)))
+
+    tuned, used = finetune_autoencoder(aes["cracker_box"], models["cracker_box"], AE, replace(FT, autoencoder_steps=40), scenes,
+                                       out_dir=tmp_path / "ae", progress=False, renderer=renderer)
+    assert used == 4 and error(tuned) < error(aes["cracker_box"])
