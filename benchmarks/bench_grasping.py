@@ -6,7 +6,9 @@
 ``--models`` names registered model sets (:mod:`selfpose.train.registry`); each
 runs the same scenes and seeds and becomes one row. A set learned from
 synthetic data only is labelled "synthetic only", any other "fine-tuned".
-Prints the table and the failures by reason; ``--json`` prints everything as
+``--truth`` adds a row with true poses (the world's oracle as the estimator):
+what the grasping and the drop achieve when estimation is perfect. Prints the
+table and the failures by reason; ``--json`` prints everything as
 JSON instead; ``--out RUN_DIR`` writes the report section
 ``RUN_DIR/results/grasping.json``. The protocol is in
 :mod:`selfpose.evaluate.grasping`.
@@ -21,7 +23,7 @@ import platform
 import tempfile
 import time
 
-from selfpose.evaluate.grasping import GraspingSettings, grasping_section, grasping_trials
+from selfpose.evaluate.grasping import GraspingSettings, TruthEstimator, grasping_section, grasping_trials
 from selfpose.evaluate.results import Section, write_section
 from selfpose.objects.catalog import Catalog
 from selfpose.train.perception import load_set, register_synthetic, resolve_set, synthetic_set_name
@@ -58,6 +60,8 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=45.0, help="seconds of wall clock to initialize one object")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="run folder: writes results/grasping.json")
+    ap.add_argument("--truth", action="store_true", help="also a row with true poses (the world's oracle as the estimator): the trials' ceiling")
+    ap.add_argument("--no-networks", action="store_true", help="no network rows (with --truth: the ceiling alone)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -66,15 +70,17 @@ def main() -> None:
     settings = GraspingSettings(scenes=args.scenes, objects_per_scene=args.objects_per_scene, trials=args.trials, init_budget_s=args.budget,
                                 seed=args.seed, objects=tuple(profile.objects))
     results = []
-    for name in args.models or [synthetic_set_name(profile)]:
+
+    def report(trial):
+        if not args.json:
+            print(f"  scene {trial.scene} {trial.object:<16} {trial.reason:<14} init {trial.init_s:5.1f} s  grasp {trial.grasp_s:5.1f} s", flush=True)
+
+    if args.truth:
+        results.append(grasping_trials(None, catalog, settings, label="true poses", estimator=TruthEstimator, progress=report))
+    for name in [] if args.no_networks else args.models or [synthetic_set_name(profile)]:
         # the synthetic-only set is recorded once trained; record it here if training ran before the registry
         model_set = register_synthetic(profile, catalog) if name == synthetic_set_name(profile) else resolve_set(profile, name, catalog)
         perception = load_set(model_set, catalog)
-
-        def report(trial):
-            if not args.json:
-                print(f"  scene {trial.scene} {trial.object:<16} {trial.reason:<14} init {trial.init_s:5.1f} s  grasp {trial.grasp_s:5.1f} s", flush=True)
-
         if not args.json:
             print(f"{set_label(model_set)}: {settings.scenes} scenes of {settings.objects_per_scene}", flush=True)
         results.append(grasping_trials(perception, catalog, settings, label=set_label(model_set), progress=report))

@@ -17,9 +17,9 @@ import pytest
 
 from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import ObjectPose
-from selfpose.evaluate.grasping import TABLE_COLUMNS, GraspingResult, GraspingSettings, Trial, bin_of, cell_with_bin, grasping_section, grasping_trials, in_bin
+from selfpose.evaluate.grasping import TABLE_COLUMNS, GraspingResult, GraspingSettings, Trial, TruthEstimator, bin_of, cell_with_bin, grasping_section, grasping_trials, in_bin
 from selfpose.evaluate.results import read_section, write_section
-from selfpose.geometry import invert, make_transform
+from selfpose.geometry import make_transform
 from selfpose.interaction.grasp_place import Bin
 from selfpose.objects.catalog import Catalog
 from selfpose.world.config import noiseless
@@ -30,31 +30,6 @@ OBJECTS = ("foam_brick", "potted_meat_can")
 def tiny(**kw) -> GraspingSettings:
     world = noiseless(cell_with_bin()).with_resolution(160, 120)
     return GraspingSettings(scenes=1, objects_per_scene=2, objects=OBJECTS, world=world, init_budget_s=2.0, obstacle_budget_s=0.5, **kw)
-
-
-class TruthEstimator:
-    """Poses from the world's truth (in the frame's believed camera); re-evaluation accepts a pose within 2 cm of the truth."""
-
-    def __init__(self, world):
-        self.world = world
-        self.calls: list[tuple[str, ...]] = []
-        self.reevaluated: list[tuple[str, ...]] = []
-
-    def _truth(self, frame, name):
-        iid = next(o.instance_id for o in self.world.oracle.objects() if o.name == name)
-        return invert(frame.T_base_cam) @ self.world.oracle.T_base_obj(iid)
-
-    def initialize(self, frame, names, budget_s):
-        self.calls.append(tuple(names))
-        return {n: ObjectPose(n, self._truth(frame, n), Verdict(True, 1.0, 0.0, 100), attempts=1) for n in names}
-
-    def reevaluate(self, frame, poses):
-        self.reevaluated.append(tuple(poses))
-        out = {}
-        for n, T in poses.items():
-            ok = np.linalg.norm(T[:3, 3] - self._truth(frame, n)[:3, 3]) < 0.02
-            out[n] = ObjectPose(n, T, Verdict(ok, 1.0, 0.0, 100, "" if ok else "moved"))
-        return out
 
 
 class HopelessEstimator(TruthEstimator):

@@ -164,6 +164,37 @@ class NetworkEstimator:
         return results
 
 
+class TruthEstimator:
+    """A :class:`TrialEstimator` that answers from the world's truth: the ceiling of the trials (and tests' stand-in).
+
+    Initialization returns every object's true pose in the frame's believed camera (so it is
+    true in the robot's base frame); re-evaluation accepts a pose within ``tolerance_m`` of the truth.
+    """
+
+    def __init__(self, world: SimWorld, tolerance_m: float = 0.02):
+        self.world = world
+        self.tolerance_m = tolerance_m
+        self.calls: list[tuple[str, ...]] = []
+        self.reevaluated: list[tuple[str, ...]] = []
+
+    def truth(self, frame: Frame, name: str) -> np.ndarray:
+        """``T_cam_obj`` (4, 4) of ``name`` now, in ``frame``'s believed camera."""
+        iid = next(o.instance_id for o in self.world.oracle.objects() if o.name == name)
+        return invert(frame.T_base_cam) @ self.world.oracle.T_base_obj(iid)
+
+    def initialize(self, frame: Frame, names: Sequence[str], budget_s: float) -> dict[str, ObjectPose]:
+        self.calls.append(tuple(names))
+        return {n: ObjectPose(n, self.truth(frame, n), Verdict(True, 1.0, 0.0, 100), attempts=1, method="truth") for n in names}
+
+    def reevaluate(self, frame: Frame, poses: Mapping[str, np.ndarray]) -> dict[str, ObjectPose]:
+        self.reevaluated.append(tuple(poses))
+        out = {}
+        for n, T in poses.items():
+            ok = bool(np.linalg.norm(T[:3, 3] - self.truth(frame, n)[:3, 3]) < self.tolerance_m)
+            out[n] = ObjectPose(n, T, Verdict(ok, 1.0, 0.0, 100, "" if ok else "moved"), method="truth")
+        return out
+
+
 # -- one trial, robot side ----------------------------------------------------------------------
 
 @dataclass
