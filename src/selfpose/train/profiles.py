@@ -85,28 +85,6 @@ class RotationHeadTraining:
 
 
 @dataclass(frozen=True)
-class RotationHeadTraining:
-    """PoseCNN's rotation regression head (:mod:`selfpose.train.rotation_head`) on the frozen segmentation network."""
-
-    steps: int = 1200
-    batch_size: int = 8  # images per step (all their objects are RoIs)
-    lr: float = 1e-3
-    levels: int = 3  # the finest decoder maps pooled
-    pool: int = 7  # RoI align bins per side
-    conv: int = 64  # channels of the convolutions on the pooled features (0: none)
-    hidden: int = 256  # MLP width
-    box_jitter: float = 0.1  # std of a training box's shift (share of its side) and of its log-scale
-    min_pixels: int = 30  # visible pixels (at the network's input size) for an object to be a training RoI
-    loss_points: int = 256  # model points of PLoss / ShapeMatch
-    symmetric_loss: str = "group"  # discrete symmetry: "group" (min over its rotations of PLoss) or "shape_match" (PoseCNN's)
-    scenes: int = 0  # > 0: cycle through the first this many scenes (tests); 0: the endless stream
-    checkpoint_every: int = 250
-    finetune_steps: int = 300
-    finetune_lr: float = 3e-4
-    real_fraction: float = 0.5  # share of each fine-tuning batch from collected images, the rest synthetic
-
-
-@dataclass(frozen=True)
 class Profile:
     """Everything a training run is built from; its fields end up in checkpoint metadata."""
 
@@ -115,8 +93,6 @@ class Profile:
     segmentation: SegmentationTraining = field(default_factory=SegmentationTraining)
     autoencoder: AutoencoderTraining = field(default_factory=AutoencoderTraining)
     codebook: CodebookSettings = field(default_factory=CodebookSettings)
-    rotation_head: bool = False  # also train PoseCNN's rotation regression (a baseline; the particle filter does not use it)
-    rotation_head_training: RotationHeadTraining = field(default_factory=RotationHeadTraining)
     rotation_head: bool = False  # also train PoseCNN's rotation regression (a baseline; the particle filter does not use it)
     rotation_head_training: RotationHeadTraining = field(default_factory=RotationHeadTraining)
     finetune: FinetuneSettings = field(default_factory=FinetuneSettings)
