@@ -1,0 +1,338 @@
+"""Training PoseCNN's rotation head on a frozen segmentation network's features.
+
+Every step takes a batch of images (``SceneSample``s), runs the frozen
+segmentation network on them (eval mode, no gradients), and makes one RoI per
+labelled object of a known class with at least ``min_pixels`` visible pixels:
+its box is the bounding box of its instance mask, shifted and scaled at random
+(``box_jitter``) so that the head sees boxes as loose as the Hough voting's,
+then squared as inference squares them. The target is the object's rotation
+as seen in its RoI, ``R_roi_obj`` (:mod:`selfpose.perception.rotation_head`),
+the loss PoseCNN's: PLoss for objects without symmetry, ShapeMatch for axial
+ones, and for discrete ones the symmetry group's PLoss (or ShapeMatch, as
+PoseCNN, with ``symmetric_loss="shape_match"``; see
+:mod:`selfpose.perception.rotation_head` for why not by default).
+
+Two sources, one batch maker (:class:`RoiBatches`, a pure function of the step):
+
+- :func:`train_rotation_head`: the synthetic scenes the segmentation network
+  was trained on (same generator settings and seed);
+- :func:`finetune_rotation_head`: any source with ``.sample(i) -> SceneSample``
+  (a collected BOP dataset, :class:`~selfpose.data.collected.CollectedScenes`)
+  mixed with synthetic scenes in ``real_fraction``, continuing from a parent
+  head, on the features of the (fine-tuned) segmentation network it will run
+  beside. Pixels labelled ``IGNORE`` change nothing here: only instance masks
+  and poses are read.
+
+Checkpoints are cached by what they were built from, including the weights of
+the segmentation network whose features they read (``segmentation_weights``):
+a head never runs on features it was not trained on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from selfpose.data.synthetic import SceneSample, SyntheticConfig, SyntheticScenes
+from selfpose.objects.model import ObjectModel, Symmetry
+from selfpose.objects.symmetry import symmetry_rotations
+from selfpose.perception.checkpoint import load_checkpoint, load_state
+from selfpose.perception.codebook import weights_hash
+from selfpose.perception.models import PerceptionModels
+from selfpose.perception.roi import roi_rotation
+from selfpose.perception.rotation_head import (
+    KIND,
+    RotationHead,
+    RotationHeadConfig,
+    decoder_channels,
+    load_rotation_head,
+    loss_kind,
+    loss_points,
+    mask_box,
+    padded_input,
+    rotation_loss,
+    square_boxes,
+)
+from selfpose.perception.segmentation import SegmentationNet
+from selfpose.train.loop import run_training, synthetic_provenance
+from selfpose.train.profiles import Profile, RotationHeadTraining
+from selfpose.train.store import network_dir
+
+#: the synthetic scenes mixed into fine-tuning are another stream than the parent's training saw
+SYNTHETIC_SEED_OFFSET = 7_919
+FEATURE_CACHE_IMAGES = 256  # images of a finite source whose decoder maps are kept between steps
+_NOT_TRAINING = ("steps", "checkpoint_every", "finetune_steps", "finetune_lr", "real_fraction")
+
+Draw = Callable[[int], list[tuple[Any, Callable[[], SceneSample]]]]
+"""Step index → the step's images, each as (cache key or None, a function making it): a kept image is not made again."""
+
+
+def head_config(segmentation: SegmentationNet, num_classes: int, cfg: RotationHeadTraining) -> RotationHeadConfig:
+    return RotationHeadConfig(num_classes=num_classes, feature_channels=decoder_channels(segmentation, cfg.levels), pool=cfg.pool, conv=cfg.conv, hidden=cfg.hidden)
+
+
+def rotation_head_meta(models: Sequence[ObjectModel], segmentation: SegmentationNet, cfg: RotationHeadTraining, synthetic: SyntheticConfig, seed: int) -> dict:
+    """Everything a head trained from scratch depends on (its cache key and checkpoint check)."""
+    return {
+        "classes": [m.name for m in models],
+        "model_hashes": [m.content_hash for m in models],
+        "net": head_config(segmentation, len(models), cfg).to_meta(),
+        "training": {k: v for k, v in asdict(cfg).items() if k not in _NOT_TRAINING},
+        "synthetic": asdict(synthetic),
+        "seed": int(seed),
+        "segmentation_weights": weights_hash(segmentation),
+    }
+
+
+class RoiBatches:
+    """Training batch of step ``i``: decoder maps of the step's images and their objects' RoIs, a pure function of ``i``.
+
+    A batch is a dict: ``features`` (list of (B, C, h, w), coarsest first),
+    ``input_size`` (W', H') of the padded input, ``boxes`` (R, 4) edge pixels,
+    ``image_index`` (R,), ``labels`` (R,) 1-based, ``R`` (R, 3, 3) target
+    ``R_roi_obj``, ``points`` (R, N, 3) metres, ``loss_kind`` (R,) and ``group``
+    (R, G, 3, 3) (:func:`~selfpose.perception.rotation_head.rotation_loss`).
+    """
+
+    def __init__(self, segmentation: SegmentationNet, models: Sequence[ObjectModel], cfg: RotationHeadTraining, draw: Draw, seed: int):
+        self.net = segmentation.eval()
+        self.models = list(models)
+        self.classes = [m.name for m in self.models]
+        self.cfg = cfg
+        self.draw = draw
+        self.seed = int(seed)
+        pts = [loss_points(m, cfg.loss_points) for m in self.models]
+        n = max(len(p) for p in pts)  # one count for all classes, so that RoIs stack: smaller sets repeat cyclically
+        self.points = torch.from_numpy(np.stack([np.resize(p, (n, 3)) for p in pts])).float()
+        self.kinds = torch.tensor([loss_kind(m, cfg.symmetric_loss) for m in self.models])
+        groups = [symmetry_rotations(m) if m.symmetry is Symmetry.DISCRETE else np.eye(3)[None] for m in self.models]
+        g = max(len(x) for x in groups)  # padded with the identity (a repeated rotation changes no minimum)
+        self.groups = torch.from_numpy(np.stack([np.concatenate([x, np.repeat(np.eye(3)[None], g - len(x), 0)]) for x in groups])).float()
+        self.cache: dict[Any, tuple[list[torch.Tensor], tuple[int, int], list[tuple[int, np.ndarray, np.ndarray]]]] = {}
+
+    def rois(self, sample: SceneSample) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """(label, edge box (4,), R_roi_obj (3, 3)) of each object of ``sample`` a RoI is made of."""
+        out = []
+        for k, o in enumerate(sample.objects):
+            if o.name not in self.classes:
+                continue
+            mask = sample.instances == k + 1
+            if mask.sum() < self.cfg.min_pixels:
+                continue
+            u, v = o.center
+            out.append((self.classes.index(o.name) + 1, mask_box(mask), roi_rotation(sample.K, u, v, o.T_cam_obj[:3, :3])))
+        return out
+
+    @torch.no_grad()
+    def _prepare(self, samples: list[SceneSample]) -> list[tuple[list[torch.Tensor], tuple[int, int], list]]:
+        rgb = np.stack([s.rgb for s in samples])
+        depth = np.stack([s.depth for s in samples]) if self.net.cfg.use_depth else None
+        x, size = padded_input(self.net, rgb, depth)
+        maps = self.net.decoder_features(x)[-self.cfg.levels:]
+        return [([m[b] for m in maps], size, self.rois(s)) for b, s in enumerate(samples)]
+
+    def __call__(self, i: int) -> dict[str, Any]:
+        drawn = self.draw(i)
+        todo = [(j, make) for j, (key, make) in enumerate(drawn) if key is None or key not in self.cache]
+        prepared: dict[int, tuple] = {}
+        if todo:
+            for (j, _), p in zip(todo, self._prepare([make() for _, make in todo])):
+                prepared[j] = p
+                key = drawn[j][0]
+                if key is not None and len(self.cache) < FEATURE_CACHE_IMAGES:
+                    self.cache[key] = p
+        images = [prepared[j] if j in prepared else self.cache[key] for j, (key, _) in enumerate(drawn)]
+        sizes = {p[1] for p in images}
+        if len(sizes) != 1:
+            raise ValueError(f"the images of one batch differ in size: {sorted(sizes)}")
+        rng = np.random.default_rng((self.seed, int(i), 11))
+        boxes, index, labels, R = [], [], [], []
+        for b, (_, _, rois) in enumerate(images):
+            for label, box, R_roi in rois:
+                boxes.append(self._jittered(box, rng))
+                index.append(b)
+                labels.append(label)
+                R.append(R_roi)
+        lab = torch.tensor(labels, dtype=torch.int64)
+        return {
+            "features": [torch.stack([p[0][level] for p in images]) for level in range(self.cfg.levels)],
+            "input_size": sizes.pop(),
+            "boxes": torch.from_numpy(square_boxes(np.array(boxes).reshape(-1, 4))).float(),
+            "image_index": torch.tensor(index, dtype=torch.int64),
+            "labels": lab,
+            "R": torch.from_numpy(np.array(R).reshape(-1, 3, 3)).float(),
+            "points": self.points[lab - 1],
+            "loss_kind": self.kinds[lab - 1],
+            "group": self.groups[lab - 1],
+        }
+
+    def _jittered(self, box: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        j = self.cfg.box_jitter
+        side = max(box[2] - box[0], box[3] - box[1])
+        c = (box[:2] + box[2:]) / 2 + rng.normal(0, j, 2) * side
+        half = (box[2:] - box[:2]) / 2 * np.exp(rng.normal(0, j))
+        return np.concatenate([c - half, c + half])
+
+
+def head_loss(head: RotationHead) -> Callable[[dict], dict[str, torch.Tensor]]:
+    """The loss of :func:`run_training` for batches of :class:`RoiBatches`."""
+
+    def loss(batch: dict) -> dict[str, torch.Tensor]:
+        if not len(batch["labels"]):  # no usable object in the batch: a zero step
+            return {"rotation": sum(p.sum() for p in head.parameters()) * 0.0}
+        q = head(batch["features"], batch["boxes"], batch["image_index"], batch["labels"], batch["input_size"])
+        return {"rotation": rotation_loss(q, batch["R"], batch["points"], batch["loss_kind"], batch["group"])}
+
+    return loss
+
+
+def synthetic_draw(scenes: SyntheticScenes, batch_size: int, count: int = 0) -> Draw:
+    """Scenes ``i·batch …`` of the stream (modulo ``count`` when > 0, and then kept)."""
+
+    def draw(i: int) -> list[tuple[Any, Callable[[], SceneSample]]]:
+        idx = [i * batch_size + b for b in range(batch_size)]
+        if count > 0:
+            idx = [k % count for k in idx]
+        return [(("synthetic", k) if count > 0 else None, partial(scenes.sample, k, visibility=False)) for k in idx]
+
+    return draw
+
+
+def mixed_draw(real, synthetic: SyntheticScenes, batch_size: int, real_fraction: float, seed: int) -> Draw:
+    """``round(real_fraction · batch)`` images of ``real`` (any ``.sample(i)`` source with a length) drawn by ``(seed, i)``, the rest synthetic."""
+    n_real = min(batch_size, max(1, round(real_fraction * batch_size))) if real_fraction > 0 else 0
+    n_syn = batch_size - n_real
+    count = len(real)
+
+    def draw(i: int) -> list[tuple[Any, Callable[[], SceneSample]]]:
+        rng = np.random.default_rng((seed, int(i), 13))
+        picks = rng.choice(count, n_real, replace=count < n_real) if n_real else []
+        out: list[tuple[Any, Callable[[], SceneSample]]] = [(("real", int(k)), partial(real.sample, int(k))) for k in picks]
+        return out + [(None, partial(synthetic.sample, i * n_syn + b, visibility=False)) for b in range(n_syn)]
+
+    return draw
+
+
+def train_rotation_head(
+    segmentation: SegmentationNet,
+    models: Sequence[ObjectModel],
+    cfg: RotationHeadTraining,
+    *,
+    synthetic: SyntheticConfig,
+    seed: int = 0,
+    cache_dir=None,
+    out_dir: Path | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    renderer=None,
+) -> Path:
+    """Train (or resume, or reuse) the head of ``models`` (class i + 1 is ``models[i]``) on ``segmentation``'s features; returns the checkpoint.
+
+    ``synthetic`` and ``seed`` are the scene generator's (the segmentation
+    network's own, so the head learns on the images the features were made for).
+    """
+    meta = rotation_head_meta(models, segmentation, cfg, synthetic, seed)
+    out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, KIND, meta)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    head = RotationHead(head_config(segmentation, len(models), cfg))
+
+    def batches(renderer) -> RoiBatches:
+        scenes = SyntheticScenes(models, synthetic, seed=seed, renderer=renderer)
+        return RoiBatches(segmentation, models, cfg, synthetic_draw(scenes, cfg.batch_size, cfg.scenes), seed)
+
+    return run_training(
+        kind=KIND, meta=meta, ckpt_path=out_dir / "rotation_head.pt", net=head, lr=cfg.lr, steps=cfg.steps,
+        checkpoint_every=cfg.checkpoint_every, batches=batches, loss=head_loss(head),
+        title=f"rotation head ({len(models)} objects)", resume=resume, progress=progress, renderer=renderer,
+        provenance=synthetic_provenance(seed),
+    )
+
+
+def finetune_rotation_head(
+    parent: Path,
+    segmentation: SegmentationNet,
+    models: Sequence[ObjectModel],
+    cfg: RotationHeadTraining,
+    real,
+    data: dict,
+    *,
+    synthetic: SyntheticConfig,
+    seed: int = 0,
+    cache_dir=None,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    renderer=None,
+) -> Path:
+    """Continue the head checkpoint ``parent`` on ``real`` images mixed with synthetic ones; returns the new checkpoint.
+
+    ``real`` is any source with ``len()`` and ``.sample(i) -> SceneSample`` at
+    the network's input size (a :class:`~selfpose.data.collected.CollectedScenes`);
+    ``data`` records what it is (``{"kind": "collected", "hash": …, …}``: its
+    ``hash`` keys the cache). ``segmentation`` is the network the new head will
+    run beside (the fine-tuned one, if it was fine-tuned too): the head learns
+    on its features, whatever features the parent learned on.
+    """
+    ckpt = load_checkpoint(parent, KIND)
+    if ckpt.meta.get("classes") != [m.name for m in models]:
+        raise ValueError(f"{parent} regresses rotations of {ckpt.meta.get('classes')}, not of {[m.name for m in models]}")
+    head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))
+    load_state(head, ckpt, parent)
+    parent_hash = weights_hash(head)
+    settings = {"steps": cfg.finetune_steps, "lr": cfg.finetune_lr, "real_fraction": cfg.real_fraction}
+    meta = {**ckpt.meta, "segmentation_weights": weights_hash(segmentation),
+            "finetune": {"parent": parent_hash, "data": data.get("hash"), "settings": settings, "seed": int(seed)}}
+    out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{KIND}-finetuned", meta)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not len(real):
+        raise ValueError("no collected images to fine-tune the rotation head on")
+
+    def batches(renderer) -> RoiBatches:
+        scenes = SyntheticScenes(models, synthetic, seed=seed + SYNTHETIC_SEED_OFFSET, renderer=renderer)
+        return RoiBatches(segmentation, models, cfg, mixed_draw(real, scenes, cfg.batch_size, cfg.real_fraction, seed), seed)
+
+    torch.manual_seed(seed)
+    return run_training(
+        kind=KIND, meta=meta, ckpt_path=out_dir / "rotation_head.pt", net=head, lr=cfg.finetune_lr, steps=cfg.finetune_steps,
+        checkpoint_every=cfg.checkpoint_every, batches=batches, loss=head_loss(head),
+        title=f"fine-tune rotation head ({len(real)} real images)", progress=progress, renderer=renderer,
+        provenance={"parent": parent_hash, "data": {**data, "real_fraction": cfg.real_fraction, "synthetic_seed": seed + SYNTHETIC_SEED_OFFSET}},
+    )
+
+
+def finetune_rotation_head_on_scenes(parent: Path, perception: PerceptionModels, profile: Profile, scenes: Sequence[str | Path], **kwargs) -> Path:
+    """:func:`finetune_rotation_head` on collected BOP ``scenes`` (:class:`~selfpose.data.collected.CollectedScenes`) beside ``perception``'s segmentation."""
+    from selfpose.data.collected import CollectedScenes, scenes_hash
+
+    scenes = [Path(s) for s in scenes]
+    real = CollectedScenes(scenes, perception.classes, perception.image_size)
+    data = {"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": len(real)}
+    models = [perception.models[c] for c in perception.classes]
+    return finetune_rotation_head(parent, perception.segmentation, models, profile.rotation_head_training, real, data,
+                                  synthetic=profile.segmentation.synthetic, seed=profile.seed, **kwargs)
+
+
+# -- a profile's head ---------------------------------------------------------------------------
+
+def rotation_head_checkpoint(profile: Profile, perception: PerceptionModels, cache_dir=None) -> Path:
+    """Where the profile's head for ``perception``'s segmentation network is (or will be) trained from synthetic data."""
+    models = [perception.models[c] for c in perception.classes]
+    meta = rotation_head_meta(models, perception.segmentation, profile.rotation_head_training, profile.segmentation.synthetic, profile.seed)
+    return network_dir(cache_dir, KIND, meta) / "rotation_head.pt"
+
+
+def profile_rotation_head(profile: Profile, perception: PerceptionModels, *, train: bool = True, cache_dir=None, progress: bool = True, renderer=None) -> RotationHead:
+    """The profile's rotation head beside ``perception`` (trained first where ``train`` and it is not cached); CheckpointError if missing."""
+    path = rotation_head_checkpoint(profile, perception, cache_dir)
+    if train:
+        models = [perception.models[c] for c in perception.classes]
+        train_rotation_head(perception.segmentation, models, profile.rotation_head_training, synthetic=profile.segmentation.synthetic,
+                            seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    head, _ = load_rotation_head(path, perception.segmentation, perception.classes)
+    return head

@@ -1,0 +1,162 @@
+"""PoseCNN's rotation head: its losses, RoI pooling, overfitting eight images, checkpoints, and the pose from a detection."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from selfpose.data.backgrounds import random_texture
+from selfpose.data.synthetic import SyntheticConfig, SyntheticScenes, textured_model
+from selfpose.estimation.posecnn import detection_pose
+from selfpose.evaluate.pose_error import rotation_error
+from selfpose.geometry import intrinsics, make_transform, project
+from selfpose.objects.model import Symmetry
+from selfpose.objects.symmetry import symmetry_rotations
+from selfpose.perception.checkpoint import CheckpointError
+from selfpose.perception.hough import Detection
+from selfpose.perception.roi import camera_rotation, roi_rotation
+from selfpose.perception.rotation_head import (
+    load_rotation_head,
+    loss_kind,
+    loss_points,
+    mask_box,
+    padded_input,
+    point_matching_loss,
+    predict_rotations,
+    roi_align,
+    rotation_loss,
+    shape_match_loss,
+)
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig
+from selfpose.rotations import matrix_to_quaternion, random_rotations, rot_x, rot_z
+from selfpose.train.profiles import RotationHeadTraining
+from selfpose.train.rotation_head import train_rotation_head
+
+TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
+
+
+def _model(mesh, symmetry: Symmetry, seed: int = 0):
+    return replace(textured_model(f"shape{seed}", mesh, random_texture(np.random.default_rng(seed), 64)), symmetry=symmetry)
+
+
+def _t(R) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(R), dtype=torch.float64)
+
+
+def test_shape_match_loss_is_zero_at_a_rotation_the_symmetry_allows_and_positive_without_symmetry():
+    R_true = random_rotations(np.random.default_rng(1), 1)[0]
+    brick = _model(trimesh.creation.box(extents=(0.1, 0.06, 0.04)), Symmetry.DISCRETE)
+    can = _model(trimesh.creation.cylinder(radius=0.03, height=0.1, sections=24), Symmetry.AXIAL, seed=1)
+    for model, S in ((brick, rot_z(np.pi)), (brick, rot_x(np.pi)), (can, rot_z(2 * np.pi / 24 * 5))):
+        pts = _t(loss_points(model))[None]
+        equivalent = _t(R_true @ S)[None]
+        assert shape_match_loss(equivalent, _t(R_true)[None], pts).item() < 1e-12
+        assert point_matching_loss(equivalent, _t(R_true)[None], pts).item() > 1e-4  # the rotation is a different one
+    # a rotation the brick's shape does not allow costs, even for ShapeMatch
+    pts = _t(loss_points(brick))[None]
+    assert shape_match_loss(_t(R_true @ rot_z(np.pi / 2))[None], _t(R_true)[None], pts).item() > 1e-4
+
+    # The loss a model gets follows its symmetry: the same 180° turn costs nothing for the
+    # symmetric brick (either symmetric loss) and is penalised for the brick marked as not
+    # symmetric (its texture breaks the shape's symmetry).
+    plain = _model(trimesh.creation.box(extents=(0.1, 0.06, 0.04)), Symmetry.NONE)
+    group = _t(symmetry_rotations(brick))[None]
+    assert len(group[0]) == 4  # a box of three different sides: the identity and three half turns
+    for turn, equivalent in ((rot_z(np.pi), True), (rot_x(np.pi / 2), False)):
+        q = torch.tensor(np.array([matrix_to_quaternion(R_true @ turn)]))
+        for model, symmetric_loss in ((brick, "group"), (brick, "shape_match"), (plain, "group")):
+            kind = torch.tensor([loss_kind(model, symmetric_loss)])
+            loss = rotation_loss(q, _t(R_true)[None], _t(loss_points(model))[None], kind, group).item()
+            want_zero = equivalent and model is brick
+            assert (loss < 1e-12) if want_zero else (loss > 1e-5), (model.symmetry, symmetric_loss, loss)
+
+
+def test_roi_align_of_a_box_reads_the_features_under_it():
+    # A feature map equal to the x coordinate of each cell centre (edge pixels of a 64-wide input at half resolution).
+    w, h = 32, 24
+    xs = (torch.arange(w, dtype=torch.float64) + 0.5) * 2  # input pixels at cell centres
+    features = xs.view(1, 1, 1, w).expand(1, 1, h, w).contiguous()
+    box = torch.tensor([[10.0, 8.0, 30.0, 28.0]], dtype=torch.float64)
+    out = roi_align(features, box, torch.zeros(1, dtype=torch.int64), (64, 48), pool=4)
+    # bin centres at x = 10 + 20 · (k + 0.5) / 4; a linear map is sampled exactly
+    np.testing.assert_allclose(out[0, 0, 0].numpy(), 10 + 20 * (np.arange(4) + 0.5) / 4, atol=1e-9)
+
+
+def test_the_pose_of_a_detection_is_its_centre_at_the_predicted_depth_with_the_ray_s_rotation():
+    K = intrinsics(300.0, 300.0, 159.5, 119.5)
+    T = make_transform(random_rotations(np.random.default_rng(4), 1)[0], [0.12, -0.08, 0.55])
+    u, v = project(K, T[:3, 3][None])[0]
+    det = Detection(label=1, center=(float(u), float(v)), box=(0, 0, 1, 1), score=1.0, mask=np.zeros((2, 2), bool), depth=0.55, votes=10)
+    R_roi = roi_rotation(K, u, v, T[:3, :3])
+    assert np.degrees(np.arccos(np.clip((np.trace(R_roi.T @ T[:3, :3]) - 1) / 2, -1, 1))) > 5  # off axis the two differ
+    np.testing.assert_allclose(detection_pose(K, det, 0.55, R_roi), T, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    from selfpose.render.renderer import Renderer
+
+    with Renderer() as r:
+        yield r
+
+
+def _calibrate_batch_norm(net: SegmentationNet, samples) -> None:
+    """Batch-norm statistics of ``net`` from one pass over ``samples`` (then eval mode)."""
+    x, _ = padded_input(net, np.stack([s.rgb for s in samples]), np.stack([s.depth for s in samples]))
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.reset_running_stats()
+            m.momentum = None  # a cumulative average: one pass sets them
+    net.train()
+    with torch.no_grad():
+        net(x)
+    net.eval()
+
+
+@pytest.fixture
+def one_thread():
+    # Tensors this small gain nothing from a second thread, and on a loaded 2-core machine the
+    # threads' hand-offs made the 300 steps take 71 s instead of 2.4 s (measured).
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_the_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp_path, renderer, one_thread):
+    models = [
+        _model(trimesh.creation.box(extents=(0.08, 0.05, 0.12)), Symmetry.NONE, seed=3),
+        _model(trimesh.creation.box(extents=(0.1, 0.06, 0.03)).subdivide(), Symmetry.DISCRETE, seed=4),
+    ]
+    models = [replace(m, name=f"box{i}") for i, m in enumerate(models)]
+    torch.manual_seed(0)
+    seg = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2, use_depth=True))
+    scenes = SyntheticScenes(models, TINY_SCENES, seed=5, renderer=renderer)
+    samples = [scenes.sample(i, visibility=False) for i in range(8)]
+    _calibrate_batch_norm(seg, samples)  # an untrained network's running statistics would shrink its features to ~1e-4
+    cfg = RotationHeadTraining(steps=300, batch_size=8, lr=1e-3, levels=2, pool=5, conv=32, hidden=128, box_jitter=0.0, min_pixels=20, scenes=8, checkpoint_every=400)
+    path = train_rotation_head(seg, models, cfg, synthetic=TINY_SCENES, seed=5, out_dir=tmp_path, progress=False, renderer=renderer)
+    head, meta = load_rotation_head(path, seg, ["box0", "box1"])
+    assert meta["provenance"]["parent"] is None
+
+    errors = []
+    for s in samples:
+        for k, o in enumerate(s.objects):
+            mask = s.instances == k + 1
+            if mask.sum() < cfg.min_pixels:
+                continue
+            R_roi = predict_rotations(head, seg, s.rgb, s.depth, mask_box(mask)[None], np.array([o.label]), (TINY_SCENES.width, TINY_SCENES.height))[0]
+            R_est = camera_rotation(s.K, *o.center, R_roi)
+            errors.append(np.degrees(rotation_error(R_est, o.T_cam_obj[:3, :3], models[o.label - 1])))
+    assert len(errors) >= 8
+    assert max(errors) < 10.0, np.round(errors, 1)
+
+    other = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2, use_depth=True))
+    with pytest.raises(CheckpointError, match="other segmentation weights"):
+        load_rotation_head(path, other, ["box0", "box1"])
+    with pytest.raises(CheckpointError, match="regresses rotations of"):
+        load_rotation_head(path, seg, ["box1", "box0"])
