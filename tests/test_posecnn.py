@@ -160,3 +160,67 @@ def test_the_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp
         load_rotation_head(path, other, ["box0", "box1"])
     with pytest.raises(CheckpointError, match="regresses rotations of"):
         load_rotation_head(path, seg, ["box1", "box0"])
+
+
+# -- fine-tuning on a collected BOP dataset --------------------------------------------------------
+
+BOP_W, BOP_H = 128, 96
+BOP_K = intrinsics(120.0, 120.0, 63.5, 47.5)
+TABLE_M = 0.45
+T_BASE_CAM = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, TABLE_M], [0, 0, 0, 1.0]])  # looking straight down
+
+
+def _collected(root, models, renderer):
+    """A collected dataset of 2 scenes × 2 images of the two catalog objects, turned differently in each image."""
+    from selfpose.data.bop_writer import BopWriter
+
+    with BopWriter(root, models, renderer=renderer) as writer:
+        for s in range(2):
+            with writer.begin_scene() as scene:
+                for i in range(2):
+                    R = rot_x(np.pi) @ rot_x(0.3 * (2 * s + i)) @ rot_z(0.7 * (2 * s + i))
+                    labels = [("foam_brick", make_transform(R, [-0.05, 0.0, 0.40])), ("cracker_box", make_transform(R, [0.07, 0.01, 0.36]))]
+                    out = renderer.render(BOP_K, (BOP_W, BOP_H), [(models[n], T) for n, T in labels])
+                    depth = np.where(out.depth > 0, out.depth, TABLE_M).astype(np.float32)
+                    scene.add_image(out.rgb, depth, BOP_K, T_BASE_CAM, labels)
+    return root
+
+
+def test_finetuning_the_head_on_collected_images_lowers_its_loss_there_and_records_provenance(tmp_path, renderer, cache, one_thread):
+    from selfpose.data.bop import dataset_scenes
+    from selfpose.data.collected import CollectedScenes, scenes_hash
+    from selfpose.objects.catalog import Catalog
+    from selfpose.perception.checkpoint import load_checkpoint
+    from selfpose.perception.codebook import weights_hash
+    from selfpose.train.rotation_head import RoiBatches, finetune_rotation_head, head_loss
+
+    catalog = Catalog(cache)
+    models = {n: catalog.get(n) for n in ("foam_brick", "cracker_box")}
+    order = list(models.values())
+    scenes = dataset_scenes(_collected(tmp_path / "ds", models, renderer))
+    real = CollectedScenes(scenes, list(models), (TINY_SCENES.width, TINY_SCENES.height))
+    torch.manual_seed(0)
+    seg = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2, use_depth=True))
+    _calibrate_batch_norm(seg, [real.sample(i) for i in range(len(real))])
+    cfg = RotationHeadTraining(steps=5, batch_size=4, levels=2, pool=5, conv=16, hidden=64, min_pixels=10, checkpoint_every=100,
+                               finetune_steps=80, finetune_lr=2e-3, real_fraction=0.5)
+    parent = train_rotation_head(seg, order, cfg, synthetic=TINY_SCENES, out_dir=tmp_path / "parent", progress=False, renderer=renderer)
+
+    every_real = RoiBatches(seg, order, cfg, lambda i: [(None, lambda k=k: real.sample(k)) for k in range(len(real))], seed=0)(0)
+    assert len(every_real["labels"]) == 8  # both objects in each of the 4 images
+
+    def loss_on_real(path) -> float:
+        head, _ = load_rotation_head(path, seg, list(models))
+        with torch.no_grad():
+            return float(head_loss(head)(every_real)["rotation"])
+
+    data = {"kind": "collected", "hash": scenes_hash(scenes), "images": len(real)}
+    tuned = finetune_rotation_head(parent, seg, order, cfg, real, data, synthetic=TINY_SCENES, cache_dir=tmp_path / "cache", progress=False, renderer=renderer)
+    assert loss_on_real(tuned) < 0.5 * loss_on_real(parent)
+    ckpt = load_checkpoint(tuned, "rotation_head")
+    parent_head, _ = load_rotation_head(parent, seg, list(models))
+    assert ckpt.provenance["parent"] == weights_hash(parent_head) == ckpt.meta["finetune"]["parent"]
+    assert ckpt.provenance["data"]["hash"] == scenes_hash(scenes) and ckpt.step == cfg.finetune_steps
+    # the same fine-tuning again is the same file, not trained again
+    again = finetune_rotation_head(parent, seg, order, cfg, real, data, synthetic=TINY_SCENES, cache_dir=tmp_path / "cache", progress=False, renderer=renderer)
+    assert again == tuned and load_checkpoint(again, "rotation_head").step == cfg.finetune_steps
