@@ -224,3 +224,25 @@ def test_finetuning_the_head_on_collected_images_lowers_its_loss_there_and_recor
     # the same fine-tuning again is the same file, not trained again
     again = finetune_rotation_head(parent, seg, order, cfg, real, data, synthetic=TINY_SCENES, cache_dir=tmp_path / "cache", progress=False, renderer=renderer)
     assert again == tuned and load_checkpoint(again, "rotation_head").step == cfg.finetune_steps
+
+
+# -- the command line -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, message", [
+    (["--method", "icp"], "--method must be one of rbpf, posecnn"),
+    (["--refine"], "--refine goes with --method posecnn"),
+    (["--method", "posecnn", "--particles", "50"], "--particles is a setting of the particle filter"),
+    (["--method", "posecnn", "--no-refine"], "--no-refine is a setting of the particle filter"),
+])
+def test_estimate_refuses_settings_of_the_other_method_in_one_line(tmp_path, monkeypatch, capsys, args, message):
+    import sys
+
+    from selfpose.cli import app
+    from selfpose.cli.common import run_guarded
+
+    monkeypatch.setattr(sys, "argv", ["selfpose", "estimate", "--world", "--out", str(tmp_path / "out"), *args])
+    with pytest.raises(SystemExit) as e:
+        run_guarded(app)
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert e.value.code == 1 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "out").exists()

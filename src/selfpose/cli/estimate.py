@@ -36,6 +36,8 @@ def estimate(
     particles: Annotated[int | None, typer.Option("--particles", help="Particles of the filter around a detection (default: the filter's setting).")] = None,
     rgbd: Annotated[bool, typer.Option("--rgbd", help="RGB-D filter: the particles' likelihood compares depth as well.")] = False,
     no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the SDF refinement after the filter.")] = False,
+    method: Annotated[str, typer.Option("--method", help="rbpf: the particle filter (the paper's); posecnn: PoseCNN's direct regression, the baseline it is compared with.")] = "rbpf",
+    refine: Annotated[bool, typer.Option("--refine", help="--method posecnn: SDF-refine the regressed poses as the filter's are (PoseCNN + ICP's analogue).")] = False,
     budget: Annotated[float | None, typer.Option("--budget", help="Seconds per object for re-initializing failed poses (default: the loop's setting).")] = None,
     evaluate: Annotated[bool, typer.Option("--evaluate", help="--world only: ADD, ADD-S, rotation and translation errors against the world's truth.")] = False,
     cache: CacheOption = None,
@@ -45,7 +47,7 @@ def estimate(
 
     source = _check_source(world, frame, bop, image, evaluate, objects, name, object_names)
     prof = _profile(profile)
-    settings = _settings(particles, rgbd, no_refine, budget)
+    settings = _method_settings(method, refine, particles, rgbd, no_refine, budget)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
     catalog = Catalog(cache)
@@ -53,14 +55,16 @@ def estimate(
         put_out, distractors = _world_objects(prof, catalog, objects, name, seed)
         with _renderer() as renderer:
             perception = _load_perception(prof, catalog, cache, renderer)
-            _estimate_in_world(out, prof.name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache)
+            head = _load_rotation_head(method, prof, perception, cache, renderer)
+            _estimate_in_world(out, prof.name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache, head=head)
         return
 
     names = _known_names(object_names, prof)
     rgb, depth, K, info = _read_source(frame, bop, image)
     with _renderer() as renderer:
         perception = _load_perception(prof, catalog, cache, renderer)
-        estimate_and_report(out, prof.name, perception, rgb, depth, K, names, settings, source=info, renderer=renderer, cache=cache)
+        head = _load_rotation_head(method, prof, perception, cache, renderer)
+        estimate_and_report(out, prof.name, perception, rgb, depth, K, names, settings, source=info, renderer=renderer, cache=cache, head=head)
 
 
 # -- checks before any heavy work ---------------------------------------------------------------
@@ -108,6 +112,25 @@ def _settings(particles: int | None, rgbd: bool, no_refine: bool, budget: float 
     base = InitSettings()
     filt = replace(base.filter, use_depth=rgbd, **({"particles": particles} if particles is not None else {}))
     return replace(base, filter=filt, refinement=not no_refine, **({"time_budget_s": budget} if budget is not None else {}))
+
+
+METHODS = ("rbpf", "posecnn")
+
+
+def _method_settings(method: str, refine: bool, particles: int | None, rgbd: bool, no_refine: bool, budget: float | None):
+    """The estimator's settings: InitSettings for the particle filter, PoseCNNSettings for PoseCNN."""
+    if method not in METHODS:
+        raise UserError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method == "rbpf":
+        if refine:
+            raise UserError("--refine goes with --method posecnn; the particle filter refines unless --no-refine")
+        return _settings(particles, rgbd, no_refine, budget)
+    given = [flag for flag, on in (("--particles", particles is not None), ("--rgbd", rgbd), ("--budget", budget is not None), ("--no-refine", no_refine)) if on]
+    if given:
+        raise UserError(f"{given[0]} is a setting of the particle filter, not of --method posecnn (which refines only with --refine)")
+    from selfpose.estimation.posecnn import PoseCNNSettings
+
+    return PoseCNNSettings(refinement=refine)
 
 
 def _known_names(names: list[str], prof) -> list[str]:
@@ -171,9 +194,24 @@ def _load_perception(prof, catalog, cache, renderer):
                         f"`selfpose train autoencoder --profile {p}`") from e
 
 
+def _load_rotation_head(method: str, prof, perception, cache, renderer):
+    """PoseCNN's rotation head beside ``perception`` (None for the particle filter), trained first if it is not cached."""
+    if method != "posecnn":
+        return None
+    from selfpose.perception.checkpoint import CheckpointError
+    from selfpose.train.rotation_head import profile_rotation_head, rotation_head_checkpoint
+
+    if not rotation_head_checkpoint(prof, perception, cache).is_file():
+        typer.echo(f"training PoseCNN's rotation head for the {prof.name} profile's networks (once; it is cached)")
+    try:
+        return profile_rotation_head(prof, perception, cache_dir=cache, renderer=renderer)
+    except CheckpointError as e:
+        raise UserError(str(e)) from e
+
+
 # -- the work ---------------------------------------------------------------------------------
 
-def _estimate_in_world(out, profile_name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache):
+def _estimate_in_world(out, profile_name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache, head=None):
     """Put the objects out, take the standard view, estimate (and score while the world still holds the truth)."""
     from selfpose.collect.waypoints import default_view
     from selfpose.evaluate.world_poses import world_pose_errors
@@ -191,7 +229,7 @@ def _estimate_in_world(out, profile_name, perception, catalog, put_out, distract
         score = (lambda results: world_pose_errors(w, f, results, perception.models)) if evaluate else None
         estimate_and_report(out, profile_name, perception, f.rgb, f.depth, f.K, names, settings,
                             source=world_source(seed, f, w.workspace.names(), distractors), score=score,
-                            save_frame=True, renderer=renderer, cache=cache)
+                            save_frame=True, renderer=renderer, cache=cache, head=head)
 
 
 def world_source(seed: int, frame, objects: list[str], distractors: list[str] | tuple[str, ...] = ()) -> dict:
@@ -201,21 +239,25 @@ def world_source(seed: int, frame, objects: list[str], distractors: list[str] | 
 
 
 def estimate_and_report(out: Path, profile_name: str, perception, rgb, depth, K, names: list[str], settings, *,
-                        source: dict, score=None, save_frame: bool = False, renderer=None, cache=None):
+                        source: dict, score=None, save_frame: bool = False, renderer=None, cache=None, head=None):
     """Initialize the poses of ``names`` on one frame, print progress and a table, write the results under ``out``.
 
     ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) metres, ``K`` (3, 3); ``score``, if
     given, maps the results to per-name PoseErrors. ``save_frame`` also writes
-    the frame as a frame folder. Returns the results.
+    the frame as a frame folder. With a rotation ``head`` (and PoseCNNSettings)
+    PoseCNN estimates instead of the particle filter. Returns the results.
     """
     from selfpose.estimation.initialization import PoseInitializer
     from selfpose.estimation.overlay import pose_overlay
+    from selfpose.estimation.posecnn import PoseCNNEstimator
 
     own = renderer is None
     renderer = renderer or _renderer()
     try:
-        typer.echo(f"estimating {', '.join(names)}")
-        with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache) as init:
+        typer.echo(f"estimating {', '.join(names)}" + (" (PoseCNN)" if head is not None else ""))
+        estimator = (PoseCNNEstimator(perception, head, settings, renderer=renderer, cache_dir=cache) if head is not None
+                     else PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache))
+        with estimator as init:
             try:
                 results = init(rgb, depth, K, names, progress=lambda n, message: typer.echo(f"  {n}: {message}"))
             except ValueError as e:
