@@ -1,7 +1,9 @@
 """Train (or reuse from the cache) everything perception needs for a profile, and find it again.
 
 ``train_perception`` runs the three steps in order: the segmentation network of
-the profile's objects, one auto-encoder per object, one codebook per object.
+the profile's objects, one auto-encoder per object, one codebook per object
+(and, where the profile asks for it, PoseCNN's rotation head on the segmentation
+network's features, :mod:`selfpose.train.rotation_head`).
 Each step is cached by what it was built from, so a second call returns at
 once and an interrupted call resumes. ``load_perception`` finds a profile's
 checkpoint files and loads them with :func:`selfpose.perception.models.load_models`
@@ -20,6 +22,7 @@ from selfpose.train.autoencoder import autoencoder_meta, train_autoencoder
 from selfpose.train.loop import synthetic_provenance
 from selfpose.train.profiles import Profile
 from selfpose.train.registry import ModelSet, RegistryError, get_set, newest_set, register
+from selfpose.train.rotation_head import train_rotation_head
 from selfpose.train.segmentation import segmentation_meta, train_segmentation
 from selfpose.train.store import network_dir
 
@@ -51,6 +54,9 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
         for model in models:
             train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
         perception = load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
+        if profile.rotation_head:  # PoseCNN's baseline head reads the segmentation network's features; it changes none of them
+            train_rotation_head(perception.segmentation, [perception.models[c] for c in perception.classes], profile.rotation_head_training,
+                                synthetic=profile.segmentation.synthetic, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
         register_synthetic(profile, catalog, cache_dir)
         return perception
     finally:
