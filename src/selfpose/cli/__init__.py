@@ -15,8 +15,10 @@ from selfpose.cli.dataset import app as dataset_app
 from selfpose.cli.demo import demo
 from selfpose.cli.estimate import estimate
 from selfpose.cli.grasps import app as grasps_app
+from selfpose.cli.models import app as models_app
 from selfpose.cli.objects import app as objects_app
 from selfpose.cli.report import report
+from selfpose.cli.run import experiment, loop, run
 from selfpose.cli.train import app as train_app
 from selfpose.cli.train import codebook_app
 from selfpose.cli.world import app as world_app
@@ -34,9 +36,13 @@ app.add_typer(train_app, name="train")
 app.add_typer(codebook_app, name="codebook")
 app.add_typer(dataset_app, name="dataset")
 app.add_typer(grasps_app, name="grasps")
+app.add_typer(models_app, name="models")
 app.command()(estimate)
 app.command()(collect)
 app.command()(demo)
+app.command()(run)
+app.command()(loop)
+app.command()(experiment)
 app.command()(report)
 
 

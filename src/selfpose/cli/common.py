@@ -26,9 +26,10 @@ def user_error_types() -> tuple[type[BaseException], ...]:
     from selfpose.objects.importer import ImportProblem
     from selfpose.perception.checkpoint import CheckpointError
     from selfpose.render.context import RendererUnavailable
+    from selfpose.train.registry import RegistryError
     from selfpose.world.errors import WorldError
 
-    return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError, CollectError, FrameFileError, ReportError)
+    return (UserError, CatalogError, ImportProblem, RendererUnavailable, CheckpointError, WorldError, CollectError, FrameFileError, ReportError, RegistryError)
 
 
 def run_guarded(app: typer.Typer) -> None:

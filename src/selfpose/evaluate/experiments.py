@@ -1,0 +1,220 @@
+"""The paper's experiments (IV) on the held-out scenes, each written as a result section for the report.
+
+- :func:`table1`: per-object segmentation F1 of each model set (synthetic only,
+  then fine-tuned with a share of the real data): the paper's Table I.
+- :func:`pose_figure`: ADD and ADD-S AUC against the share of real data and
+  against the particle count, for the RGB and the RGB-D filter, each before and
+  after SDF refinement; accuracy–threshold curves: the paper's Fig. 5.
+- :func:`example_figure`: the held-out image where fine-tuning changed the
+  segmentation most, synthetic and fine-tuned overlays side by side.
+
+Fine-tuning on shares of the data (:func:`split_sets`) always starts from the
+synthetic-only networks, as the paper's Table I does; shares are nested.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from selfpose.evaluate.heldout import PoseScores, score_poses, score_segmentation
+from selfpose.evaluate.pose_metrics import MAX_THRESHOLD_M, accuracy_curve
+from selfpose.evaluate.results import Image, Plot, Section, Series, Table, write_section
+
+Say = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class PoseVariant:
+    """One column of the pose figure: the filter's input and whether its pose is taken after SDF refinement."""
+
+    label: str
+    rgbd: bool
+    refined: bool
+
+
+VARIANTS = (PoseVariant("RGB", False, False), PoseVariant("RGB + SDF", False, True), PoseVariant("RGB-D", True, False), PoseVariant("RGB-D + SDF", True, True))
+
+
+def split_label(share: float) -> str:
+    return "synthetic" if share == 0 else f"+{round(100 * share)}% real"
+
+
+def split_sets(parent, profile, models, train_scenes: Callable[[float], list[Path]], shares: Sequence[float], *, cache_dir=None,
+               progress: bool = True, renderer=None) -> dict[float, object]:
+    """Model sets fine-tuned from ``parent`` (the synthetic set) on each share of the real data (0: the parent itself)."""
+    from selfpose.train.finetune import finetune_perception
+
+    out = {0.0: parent}
+    for share in shares:
+        if share <= 0:
+            continue
+        name = f"{profile.name}-real{round(100 * share)}"
+        out[float(share)] = finetune_perception(parent, profile, models, train_scenes(share), name, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    return out
+
+
+# -- Table I ---------------------------------------------------------------------------------------
+
+def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say: Say = _quiet) -> Section:
+    """Per-object F1 of each labelled set of networks on the held-out images; writes and returns the section."""
+    f1 = {}
+    for label, perception in perceptions.items():
+        score = score_segmentation(perception, heldout)
+        f1[label] = {**score.f1(), "mean": score.mean_f1()}
+        say(f"    F1 {label}: {f1[label]['mean']:.3f}")
+    columns = list(f1)
+    objects = [n for n in next(iter(f1.values())) if n != "mean"]
+    rows = [[n, *[f1[c][n] for c in columns]] for n in objects] + [["MEAN", *[f1[c]["mean"] for c in columns]]]
+    shares = [_share_of(c) for c in columns]
+    plot = Plot("Segmentation F1 against the share of real data", "% of the real training data", "F1",
+                [Series(n, [100 * s for s in shares], [f1[c][n] for c in columns]) for n in [*objects, "mean"]], y_range=(0.0, 1.0))
+    section = Section(
+        name="table1", title="Table I: segmentation F1 on the held-out scenes", order=20,
+        text=["Per-pixel F1 per object on the held-out images (oracle truth), for the synthetic-only networks and for fine-tuning "
+              "from them with a share of the self-labelled training scenes. The paper: 60.8 → 88.7 mean over 20 objects."],
+        tables=[Table("F1 per object", ["object", *columns], rows)], plots=[plot], figures={"f1": f1},
+    )
+    write_section(run_dir, section)
+    return section
+
+
+def _share_of(label: str) -> float:
+    return 0.0 if label == "synthetic" else float(label.split("%")[0].lstrip("+")) / 100
+
+
+# -- the pose figure ---------------------------------------------------------------------------------
+
+def variant_scores(scores_rgb: PoseScores, scores_rgbd: PoseScores) -> dict[str, tuple[PoseScores, str, str]]:
+    """Variant label → (scores, ADD attribute, ADD-S attribute)."""
+    out = {}
+    for v in VARIANTS:
+        s = scores_rgbd if v.rgbd else scores_rgb
+        out[v.label] = (s, "add_m" if v.refined else "add_filter_m", "add_s_m" if v.refined else "add_s_filter_m")
+    return out
+
+
+def pose_scores(perception, heldout: Path, base_settings, *, particles: int | None = None, renderer=None, cache_dir=None,
+                limit: int | None = None, rgb: bool = True) -> tuple[PoseScores | None, PoseScores]:
+    """(RGB filter, RGB-D filter) scores on the held-out images, both with refinement (each also holds the filter's pose).
+
+    ``rgb=False`` skips the RGB filter (None in its place).
+    """
+    out = []
+    for rgbd in (False, True):
+        if not rgbd and not rgb:
+            out.append(None)
+            continue
+        filt = replace(base_settings.filter, use_depth=rgbd, **({"particles": particles} if particles else {}))
+        out.append(score_poses(perception, heldout, replace(base_settings, filter=filt, refinement=True), renderer=renderer, cache_dir=cache_dir, limit=limit))
+    return out[0], out[1]
+
+
+def pose_figure(run_dir: Path, by_share: Mapping[str, tuple[PoseScores, PoseScores]], by_particles: Mapping[int, tuple[PoseScores, PoseScores]],
+                particles_label: str) -> Section:
+    """The pose figure from scores per model set (``by_share``: label → (RGB, RGB-D)) and per particle count of one set."""
+    figures: dict = {"by_share": {}, "by_particles": {}, "time_s": {}}
+    for label, (rgb, rgbd) in by_share.items():
+        figures["by_share"][label] = {v: {"add_auc": s.mean_auc(a), "add_s_auc": s.mean_auc(b),
+                                          "per_object": {n: {"add_auc": s.auc(a, n), "add_s_auc": s.auc(b, n)} for n in s.objects()}}
+                                      for v, (s, a, b) in variant_scores(rgb, rgbd).items()}
+        figures["time_s"][label] = {"RGB": rgb.mean_time(), "RGB-D": rgbd.mean_time()}
+    for n, (rgb, rgbd) in by_particles.items():
+        figures["by_particles"][str(n)] = {v: {"add_auc": s.mean_auc(a), "add_s_auc": s.mean_auc(b)} for v, (s, a, b) in variant_scores(rgb, rgbd).items()}
+    labels = list(by_share)
+    shares = [100 * _share_of(c) for c in labels]
+    tables = [
+        Table(f"{metric} AUC (mean over objects) against the share of real data", ["filter", *labels],
+              [[v.label, *[figures["by_share"][c][v.label][key] for c in labels]] for v in VARIANTS])
+        for metric, key in (("ADD-S", "add_s_auc"), ("ADD", "add_auc"))
+    ]
+    first, last = labels[0], labels[-1]
+    objects = sorted(figures["by_share"][last]["RGB-D + SDF"]["per_object"])
+    tables.append(Table(f"Per object, ADD / ADD-S AUC: {first} → {last}", ["object", *[f"{v.label} {first}" for v in VARIANTS[1::2]], *[f"{v.label} {last}" for v in VARIANTS[1::2]]],
+                        [[n, *[_pair(figures["by_share"][c][v.label]["per_object"].get(n)) for c in (first, last) for v in VARIANTS[1::2]]] for n in objects]))
+    tables.append(Table("Time per object (s), initialization with refinement", ["networks", "RGB", "RGB-D"],
+                        [[c, figures["time_s"][c]["RGB"], figures["time_s"][c]["RGB-D"]] for c in labels]))
+    plots = [Plot(f"{metric} AUC against the share of real data", "% of the real training data", f"{metric} AUC",
+                  [Series(v.label, shares, [figures["by_share"][c][v.label][key] for c in labels]) for v in VARIANTS], y_range=(0.0, 1.0))
+             for metric, key in (("ADD-S", "add_s_auc"), ("ADD", "add_auc"))]
+    if by_particles:
+        counts = sorted(by_particles)
+        tables.append(Table(f"ADD-S AUC against the particle count ({particles_label})", ["filter", *[str(n) for n in counts]],
+                            [[v.label, *[figures["by_particles"][str(n)][v.label]["add_s_auc"] for n in counts]] for v in VARIANTS]))
+        plots.append(Plot(f"ADD-S AUC against the particle count ({particles_label})", "particles", "ADD-S AUC",
+                          [Series(v.label, [float(n) for n in counts], [figures["by_particles"][str(n)][v.label]["add_s_auc"] for n in counts]) for v in VARIANTS],
+                          y_range=(0.0, 1.0)))
+    curves = []
+    for c in (first, last):
+        s, _, b = variant_scores(*by_share[c])["RGB-D + SDF"]
+        x, y = accuracy_curve([getattr(r, b) for r in s.records], steps=50)
+        curves.append(Series(f"{c}, RGB-D + SDF", [100 * t for t in x.tolist()], y.tolist()))
+    plots.append(Plot("Accuracy against the ADD-S threshold", "threshold (cm)", "share of objects", curves, y_range=(0.0, 1.0)))
+    section = Section(
+        name="poses", title="The pose figure: ADD and ADD-S AUC on the held-out scenes", order=30,
+        text=[f"Areas under the accuracy–threshold curve up to {100 * MAX_THRESHOLD_M:.0f} cm (mean over objects). 'SDF' is the pose after "
+              "SDF refinement; without it, the same run's filter estimate before refinement. Not found counts as a miss."],
+        tables=tables, plots=plots, figures=figures,
+    )
+    write_section(run_dir, section)
+    return section
+
+
+def _pair(d) -> str:
+    return "–" if not d else f"{d['add_auc']:.3f} / {d['add_s_auc']:.3f}"
+
+
+# -- the example figure ----------------------------------------------------------------------------
+
+def example_figure(run_dir: Path, before, after, heldout: Path, labels: tuple[str, str] = ("synthetic only", "fine-tuned")) -> Section:
+    """The held-out image whose segmentation F1 gained most from fine-tuning: both overlays, side by side."""
+    from PIL import Image as PILImage
+
+    from selfpose.data.bop import object_names, read_image, read_scene_gt
+    from selfpose.evaluate.heldout import heldout_images, truth_labels
+    from selfpose.evaluate.perception import SegmentationScore
+    from selfpose.perception.detector import ObjectDetector
+    from selfpose.perception.overlay import segmentation_overlay
+
+    names = object_names(heldout)
+    detectors = [ObjectDetector(p.segmentation, p.classes, p.image_size) for p in (before, after)]
+    best = None
+    for scene, image_id in heldout_images(heldout):
+        rgb, depth, _ = read_image(scene, image_id)
+        truth = truth_labels(scene, image_id, read_scene_gt(scene)[image_id], names, before.classes, depth.shape)
+        segs, f1 = [], []
+        for det in detectors:
+            seg = det(rgb, depth)
+            score = SegmentationScore(list(before.classes))
+            score.add(seg.labels, truth)
+            segs.append(seg)
+            f1.append(score.mean_f1())
+        gain = f1[1] - f1[0]
+        if best is None or gain > best[0]:
+            best = (gain, scene, image_id, rgb, segs, f1)
+    gain, scene, image_id, rgb, segs, f1 = best
+    images = []
+    for label, seg, f in zip(labels, segs, f1):
+        rel = f"examples/{label.replace(' ', '_')}.png"
+        (Path(run_dir) / rel).parent.mkdir(parents=True, exist_ok=True)
+        PILImage.fromarray(segmentation_overlay(rgb, seg, before.classes)[:, rgb.shape[1]:]).save(Path(run_dir) / rel)
+        images.append(Image(rel, f"{label}: mean F1 {f:.3f}"))
+    section = Section(
+        name="example", title="Example: a frame the synthetic networks get wrong", order=40,
+        text=[f"Held-out image {scene.name}/{image_id}, where fine-tuning gained most (mean F1 {f1[0]:.3f} → {f1[1]:.3f}). Class map over the image."],
+        images=images, figures={"image": f"{scene.name}/{image_id}", "f1": f1},
+    )
+    write_section(run_dir, section)
+    return section
+
+
+def mean_or_nan(values) -> float:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(values)) if values else float("nan")

@@ -1,0 +1,75 @@
+"""The self-made labels against the world's truth: how accurate the robot's own training data is.
+
+The collection's frame hook (evaluation only) appends the truth of every saved
+frame to ``truth.jsonl`` beside the dataset; saved images are paired with it in
+order. A dataset whose count differs from its truth log (a run resumed after a
+kill loses the truth of the scene in progress) is reported, not scored.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from selfpose.data.bop import dataset_scenes, dataset_stats, object_names, read_scene_gt
+from selfpose.evaluate.estimation import pose_errors
+from selfpose.evaluate.results import Section, Table
+
+TRUTH_LOG = "truth.jsonl"
+
+
+def label_errors(root: Path, catalog) -> dict[str, list[float]] | None:
+    """ADD-S (m) of every saved label of ``root`` per object, or None when the truth log does not pair up."""
+    log = Path(root) / TRUTH_LOG
+    if not log.is_file():
+        return None
+    truths = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    names = object_names(root)
+    images = [(scene, i, labels) for scene in dataset_scenes(root) for i, labels in sorted(read_scene_gt(scene).items())]
+    if len(images) != len(truths):
+        return None
+    out: dict[str, list[float]] = defaultdict(list)
+    for (_, _, labels), truth in zip(images, truths):
+        for label in labels:
+            name = names[label["obj_id"]]
+            if name in truth:
+                out[name].append(pose_errors(label["T_cam_obj"], np.array(truth[name]), catalog.get(name)).add_s_m)
+    return dict(out)
+
+
+def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float]) -> Section:
+    """Yield and accuracy of the collected labels, per object, over every round's dataset."""
+    errors: dict[str, list[float]] = defaultdict(list)
+    unscored, images, instances, collect_s = [], 0, 0, 0.0
+    for r, root in enumerate(roots, start=1):
+        if not (Path(root) / "objects.json").is_file():
+            continue
+        s = dataset_stats(root)
+        images += s.images
+        instances += s.instances
+        collect_s += stages.get(f"collect-{r}", 0.0)
+        e = label_errors(root, catalog)
+        if e is None:
+            unscored.append(str(root))
+            continue
+        for n, v in e.items():
+            errors[n].extend(v)
+    every = np.array([x for v in errors.values() for x in v])
+    rows = [[n, len(v), 1000 * float(np.median(v)), float((np.array(v) < 0.01).mean()), float((np.array(v) > 0.02).mean())] for n, v in sorted(errors.items())]
+    if len(every):
+        rows.append(["all", len(every), 1000 * float(np.median(every)), float((every < 0.01).mean()), float((every > 0.02).mean())])
+    per_hour = images / collect_s * 3600 if collect_s else float("nan")
+    text = [f"{images} images and {instances} instances collected in {collect_s / 60:.1f} min of collection: {per_hour:.0f} images per hour on this machine "
+            "(the paper: about 545 per robot hour). Every saved label is scored against the world's truth of its frame (ADD-S)."]
+    if unscored:
+        text.append(f"Not scored (truth log does not pair with the saved images, e.g. after a resumed collection): {', '.join(unscored)}.")
+    return Section(
+        name="labels", title="The self-made labels", order=10, text=text,
+        tables=[Table("Label accuracy against the truth", ["object", "labels", "ADD-S median (mm)", "share < 1 cm", "share > 2 cm"], rows)],
+        figures={"images": images, "instances": instances, "collect_s": collect_s, "images_per_hour": per_hour,
+                 "add_s_median_mm": 1000 * float(np.median(every)) if len(every) else None},
+    )

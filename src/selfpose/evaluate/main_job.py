@@ -1,0 +1,385 @@
+"""The main job, ``selfpose run``: from an empty cache to the before/after report, in resumable stages.
+
+Stages, in order (each recorded in ``<out>/run.json`` when done, with its time;
+a new run with the same ``--out`` skips finished stages and resumes the one it
+stopped in, whose own work is cached or resumable too):
+
+1. ``catalog``: the object models;
+2. ``synthetic``: segmentation, auto-encoders and codebooks trained on synthetic
+   images only, registered as ``<profile>-synthetic``;
+3. ``heldout``: the held-out scenes with the world's truth (never trained on);
+4. per round ``r``: ``collect-r`` (the robot labels scenes with the newest
+   networks), ``finetune-r`` (from the synthetic weights on every round's data
+   so far, registered as ``<profile>-r<r>``), ``evaluate-r`` (F1 and ADD-S AUC
+   on the held-out scenes);
+5. ``splits``: fine-tuning on shares of the real data (Table I's columns);
+6. ``table1``, ``poses``, ``grasping``, ``example``, ``labels``: the experiments;
+7. ``report``: the HTML page and its markdown twin.
+
+The pipeline never sees the truth: the oracle enters only the held-out set, the
+collection's frame hook (to score the self-made labels) and the grasping judge.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from selfpose.cache import atomic_write_bytes
+from selfpose.evaluate.heldout import HeldoutSettings
+from selfpose.evaluate.results import Plot, Section, Series, Table, write_section
+
+RUN_FILE = "run.json"
+BASE_STAGES = ("catalog", "synthetic", "heldout")
+ROUND_STAGES = ("collect", "finetune", "evaluate")
+EXPERIMENTS = ("table1", "poses", "grasping", "example", "labels")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """The main job's sizes (one per profile, :func:`run_settings`)."""
+
+    rounds: int = 1
+    scenes_per_round: int = 8
+    frame_step_deg: float = 10.0
+    shares: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)  # Table I's columns; 1.0 is the last round's set
+    heldout: HeldoutSettings = HeldoutSettings()
+    pose_images: int | None = None  # held-out images the pose figure initializes on (None: all)
+    particle_counts: tuple[int, ...] = (25, 50, 100, 200)  # the pose figure's particle axis (on the last round's networks)
+    grasp_scenes: int = 6
+    grasp_objects: int = 5
+    seed: int = 0
+
+
+def run_settings(profile: str) -> RunSettings:
+    """``quick``: every stage, shortened to fit 45 min on 2 cores; ``paper``: the paper's sizes."""
+    if profile == "quick":
+        return RunSettings(rounds=1, scenes_per_round=8, shares=(0.5, 1.0), heldout=HeldoutSettings(scenes=4, views_per_scene=4),
+                           pose_images=8, particle_counts=(25, 50, 100), grasp_scenes=1, grasp_objects=5)
+    return RunSettings(rounds=3, scenes_per_round=60, heldout=HeldoutSettings(scenes=30, objects_per_scene=5, views_per_scene=8))
+
+
+# -- the record of stages ----------------------------------------------------------------------------
+
+@dataclass
+class RunState:
+    """``<out>/run.json``: the profile, the settings and every finished stage with its seconds."""
+
+    path: Path
+    profile: str
+    settings: dict
+    stages: dict[str, float] = field(default_factory=dict)
+    started: float = field(default_factory=time.time)
+
+    @classmethod
+    def open(cls, out: Path, profile: str, settings: RunSettings) -> RunState:
+        path = Path(out) / RUN_FILE
+        want = json.loads(json.dumps(asdict(settings)))
+        if path.is_file():
+            raw = json.loads(path.read_text())
+            if raw.get("profile") != profile or raw.get("settings") != want:
+                raise ValueError(f"{out} holds a run of another profile or other settings; choose another --out or delete it")
+            return cls(path, profile, want, dict(raw.get("stages", {})), float(raw.get("started", time.time())))
+        state = cls(path, profile, want)
+        state.save()
+        return state
+
+    def save(self) -> None:
+        atomic_write_bytes(self.path, json.dumps({"profile": self.profile, "settings": self.settings, "stages": self.stages,
+                                                  "started": self.started}, indent=1).encode())
+
+    def done(self, stage: str) -> bool:
+        return stage in self.stages
+
+    def finish(self, stage: str, seconds: float) -> None:
+        self.stages[stage] = round(float(seconds), 1)
+        self.save()
+
+
+class MainJob:
+    """One run of the main job into ``out``; :meth:`run` does (or resumes) every stage."""
+
+    def __init__(self, out: str | Path, profile: str = "quick", *, settings: RunSettings | None = None, cache_dir=None,
+                 say: Callable[[str], None] = print, progress: bool = True, stop_after: str | None = None):
+        from selfpose.objects.catalog import Catalog
+        from selfpose.train.profiles import get_profile
+
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.profile = get_profile(profile)
+        self.settings = settings or run_settings(profile)
+        self.cache_dir = cache_dir
+        self.say = say
+        self.progress = progress
+        self.stop_after = stop_after  # a stage name: stop once it is done (tests of resuming)
+        self.state = RunState.open(self.out, profile, self.settings)
+        self.catalog = Catalog(cache_dir)
+        self._perception: dict[str, object] = {}
+
+    # -- paths and sets ----------------------------------------------------------------------
+
+    @property
+    def heldout_root(self) -> Path:
+        return self.out / "heldout"
+
+    def round_root(self, r: int) -> Path:
+        return self.out / "data" / f"round{r}"
+
+    def round_set_name(self, r: int) -> str:
+        return f"{self.profile.name}-r{r}"
+
+    def train_scenes(self, share: float, rounds: int | None = None) -> list[Path]:
+        """The first ⌈share · n⌉ of every round's collected scenes (up to ``rounds``) in a fixed shuffled order."""
+        from selfpose.data.bop import dataset_scenes
+
+        scenes = [s for r in range(1, (rounds or self.settings.rounds) + 1) if (self.round_root(r) / "objects.json").is_file()
+                  for s in dataset_scenes(self.round_root(r))]
+        order = np.random.default_rng(self.settings.seed).permutation(len(scenes))
+        return [scenes[i] for i in sorted(order[: math.ceil(share * len(scenes))])]
+
+    def perception(self, name: str):
+        """The loaded networks of a registered set (kept: loading builds codebooks once)."""
+        from selfpose.train.perception import load_set
+        from selfpose.train.registry import get_set
+
+        if name not in self._perception:
+            self._perception[name] = load_set(get_set(name, self.cache_dir), self.catalog, cache_dir=self.cache_dir, progress=self.progress)
+        return self._perception[name]
+
+    # -- stages --------------------------------------------------------------------------------
+
+    def stage(self, name: str, title: str, work: Callable[[], None]) -> bool:
+        """Run ``work`` unless ``name`` is done; True when the job should stop here (``stop_after``)."""
+        if self.state.done(name):
+            self.say(f"[{name}] done before ({self.state.stages[name]:.0f} s)")
+        else:
+            self.say(f"[{name}] {title}")
+            t0 = time.perf_counter()
+            work()
+            self.state.finish(name, time.perf_counter() - t0)
+            self.say(f"[{name}] {self.state.stages[name]:.0f} s")
+        return self.stop_after == name
+
+    def steps(self) -> list[tuple[str, str, Callable[[], None]]]:
+        """(name, title, work) of every stage, in order."""
+        s = self.settings
+        steps: list[tuple[str, str, Callable[[], None]]] = [
+            ("catalog", "object catalog", self._catalog),
+            ("synthetic", f"perception networks of the {self.profile.name} profile, synthetic images only", self._synthetic),
+            ("heldout", f"held-out scenes ({s.heldout.scenes} scenes × {s.heldout.views_per_scene} views, the world's truth)", self._heldout),
+        ]
+        for r in range(1, s.rounds + 1):
+            steps += [
+                (f"collect-{r}", f"round {r}: the robot labels {s.scenes_per_round} scenes with {self._newest_name(r - 1)}", lambda r=r: self._collect(r)),
+                (f"finetune-{r}", f"round {r}: fine-tuning from the synthetic networks on every round's data so far", lambda r=r: self._finetune(r)),
+                (f"evaluate-{r}", f"round {r}: held-out F1 and ADD-S AUC", lambda r=r: self._evaluate_round(r)),
+            ]
+        steps += [
+            ("splits", f"fine-tuning on {', '.join(f'{round(100 * x)}%' for x in s.shares)} of the real data", self._splits),
+            ("table1", "Table I: segmentation F1 per object", self._table1),
+            ("poses", "the pose figure: ADD / ADD-S AUC against real data and particles", self._poses),
+            ("grasping", f"Table II: grasping, {s.grasp_scenes} scene(s) of {s.grasp_objects} objects, before and after", self._grasping),
+            ("example", "the example figure", self._example),
+            ("labels", "the self-made labels against the truth", self._labels),
+            ("report", "the report", self._report),
+        ]
+        return steps
+
+    def run(self, only: Callable[[str], bool] | None = None) -> Path | None:
+        """Every stage in order (those ``only`` accepts); the report's path, None when stopped early or without a report."""
+        for name, title, work in self.steps():
+            if only is not None and not only(name):
+                continue
+            if self.stage(name, title, work):
+                return None
+        return self.out / "report" / "report.html" if self.state.done("report") else None
+
+    def run_rounds(self) -> None:
+        """``selfpose loop``: the networks, the held-out set and every round of collection and fine-tuning."""
+        self.run(only=lambda n: n in BASE_STAGES or n.split("-")[0] in ROUND_STAGES)
+
+    def run_experiment(self, experiment: str) -> None:
+        """One experiment with what it needs before it (the rounds, and the splits for Table I and the pose figure)."""
+        if experiment not in EXPERIMENTS:
+            raise ValueError(f"unknown experiment {experiment!r}; choose one of {', '.join(EXPERIMENTS)}")
+        needs = {"splits"} if experiment in ("table1", "poses") else set()
+        self.run(only=lambda n: n in BASE_STAGES or n.split("-")[0] in ROUND_STAGES or n in needs or n == experiment)
+
+    def _newest_name(self, r: int) -> str:
+        return self.round_set_name(r) if r > 0 else f"{self.profile.name}-synthetic"
+
+    def _catalog(self) -> None:
+        from selfpose.render.contact_sheet import catalog_sheet, save_png
+
+        models = [self.catalog.get(n) for n in self.profile.objects]
+        (self.out / "catalog").mkdir(exist_ok=True)
+        save_png(catalog_sheet(models, progress=self.progress), self.out / "catalog" / "models.png")
+        save_png(catalog_sheet(models, material="physical", progress=self.progress), self.out / "catalog" / "physical.png")
+
+    def _synthetic(self) -> None:
+        from selfpose.train.perception import train_perception
+
+        train_perception(self.profile, self.catalog, cache_dir=self.cache_dir, progress=self.progress)
+
+    def _heldout(self) -> None:
+        from selfpose.evaluate.heldout import make_heldout
+
+        make_heldout(self.heldout_root, list(self.profile.objects), self.catalog, self.settings.heldout, cache_dir=self.cache_dir,
+                     progress=lambda m: self.say(f"    {m}"))
+
+    def _collect(self, r: int) -> None:
+        from selfpose.collect.interaction import Interactor
+        from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+        from selfpose.collect.waypoints import DEFAULT_POLICY
+        from selfpose.estimation.initialization import PoseInitializer
+        from selfpose.world.config import WorldConfig
+        from selfpose.world.factory import make_world
+
+        perception = self.perception(self._newest_name(r - 1))
+        names = list(self.profile.objects)
+        seed = self.settings.seed + 1000 * r
+        settings = CollectSettings(scenes=self.settings.scenes_per_round, curriculum=Curriculum(single_object_scenes=len(names) if r == 1 else 0),
+                                   policy=replace(DEFAULT_POLICY, frame_step_deg=self.settings.frame_step_deg), seed=seed)
+        truth_log = self.round_root(r) / "truth.jsonl"
+        with make_world(WorldConfig(seed=seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
+            def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
+                if saved:
+                    truth = world.oracle.truth(frame)
+                    rec = {n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}
+                    with truth_log.open("a") as f:
+                        f.write(json.dumps(rec) + "\n")
+
+            self.round_root(r).mkdir(parents=True, exist_ok=True)
+            interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=self.cache_dir)
+            summary = Collector(world.robot, world.camera, world.workspace, init, interactor, settings, on_frame=on_frame).run(
+                self.round_root(r), names, progress=self.progress)
+        self.say(f"    {summary.scenes} scenes, {summary.images} images, {sum(summary.instances.values())} instances, "
+                 f"{summary.interventions} interventions")
+
+    def _finetune(self, r: int) -> None:
+        from selfpose.train.finetune import finetune_perception
+        from selfpose.train.registry import get_set
+
+        scenes = self.train_scenes(1.0, rounds=r)
+        parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
+        models = {n: self.catalog.get(n) for n in self.profile.objects}
+        finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress)
+
+    def _evaluate_round(self, r: int) -> None:
+        from selfpose.estimation.initialization import InitSettings
+        from selfpose.evaluate.experiments import pose_scores
+        from selfpose.evaluate.heldout import score_segmentation
+
+        rows_path = self.out / "rounds.json"
+        rounds = json.loads(rows_path.read_text()) if rows_path.is_file() else {}
+        for label, name in ([("0", f"{self.profile.name}-synthetic")] if "0" not in rounds else []) + [(str(r), self.round_set_name(r))]:
+            p = self.perception(name)
+            seg = score_segmentation(p, self.heldout_root)
+            _, rgbd = pose_scores(p, self.heldout_root, InitSettings(), cache_dir=self.cache_dir, limit=self.settings.pose_images, rgb=False)
+            rounds[label] = {"models": name, "f1": seg.mean_f1(), "add_s_auc": rgbd.mean_auc("add_s_m"), "add_auc": rgbd.mean_auc("add_m"),
+                             "images": len(self.train_scenes(1.0, rounds=int(label))) if label != "0" else 0}
+            self.say(f"    {name}: F1 {rounds[label]['f1']:.3f}, ADD-S AUC {rounds[label]['add_s_auc']:.3f} (RGB-D + SDF)")
+        atomic_write_bytes(rows_path, json.dumps(rounds, indent=1).encode())
+        keys = sorted(rounds, key=int)
+        write_section(self.out, Section(
+            name="rounds", title="Rounds: collection and fine-tuning, scored on the held-out scenes", order=15,
+            text=["Round 0 is the synthetic-only networks; round r fine-tunes them on every scene collected in rounds 1…r, "
+                  "each round collecting with the newest networks. Pose: RGB-D filter with SDF refinement."],
+            tables=[Table("Held-out scores per round", ["round", "networks", "training scenes", "F1 mean", "ADD AUC", "ADD-S AUC"],
+                          [[int(k), rounds[k]["models"], rounds[k]["images"], rounds[k]["f1"], rounds[k]["add_auc"], rounds[k]["add_s_auc"]] for k in keys])],
+            plots=[Plot("Held-out scores per round", "round", "score", [Series(m, [float(k) for k in keys], [rounds[k][key] for k in keys])
+                                                                        for m, key in (("F1", "f1"), ("ADD-S AUC", "add_s_auc"))], y_range=(0.0, 1.0))],
+            figures=rounds,
+        ))
+
+    def _share_sets(self) -> dict[float, str]:
+        out = {0.0: f"{self.profile.name}-synthetic"}
+        for share in self.settings.shares:
+            out[float(share)] = self.round_set_name(self.settings.rounds) if share >= 1.0 else f"{self.profile.name}-real{round(100 * share)}"
+        return out
+
+    def _splits(self) -> None:
+        from selfpose.train.finetune import finetune_perception
+        from selfpose.train.registry import get_set
+
+        parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
+        models = {n: self.catalog.get(n) for n in self.profile.objects}
+        for share, name in self._share_sets().items():
+            if 0 < share < 1:
+                finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress)
+
+    def _labelled_sets(self) -> dict[str, object]:
+        from selfpose.evaluate.experiments import split_label
+
+        return {split_label(share): self.perception(name) for share, name in self._share_sets().items()}
+
+    def _table1(self) -> None:
+        from selfpose.evaluate.experiments import table1
+
+        table1(self.out, self._labelled_sets(), self.heldout_root, say=self.say)
+
+    def _poses(self) -> None:
+        from selfpose.estimation.initialization import InitSettings
+        from selfpose.evaluate.experiments import pose_figure, pose_scores
+
+        limit = self.settings.pose_images
+        by_share = {}
+        for label, p in self._labelled_sets().items():
+            by_share[label] = pose_scores(p, self.heldout_root, InitSettings(), cache_dir=self.cache_dir, limit=limit)
+            self.say(f"    {label}: ADD-S AUC RGB {by_share[label][0].mean_auc():.3f}, RGB-D {by_share[label][1].mean_auc():.3f} (with SDF)")
+        last = list(by_share)[-1]
+        default = InitSettings().filter.particles
+        by_particles = {default: by_share[last]}
+        for n in self.settings.particle_counts:
+            if n != default:
+                by_particles[n] = pose_scores(self._labelled_sets()[last], self.heldout_root, InitSettings(), particles=n, cache_dir=self.cache_dir, limit=limit)
+                self.say(f"    {n} particles: ADD-S AUC RGB {by_particles[n][0].mean_auc():.3f}, RGB-D {by_particles[n][1].mean_auc():.3f}")
+        pose_figure(self.out, by_share, dict(sorted(by_particles.items())), particles_label=f"{last} networks")
+
+    def _grasping(self) -> None:
+        from selfpose.evaluate.grasping import GraspingSettings, grasping_section, grasping_trials
+
+        settings = GraspingSettings(scenes=self.settings.grasp_scenes, objects_per_scene=self.settings.grasp_objects, seed=self.settings.seed + 50_000)
+        results = []
+        for label, name in (("synthetic only", f"{self.profile.name}-synthetic"), ("fine-tuned", self.round_set_name(self.settings.rounds))):
+            results.append(grasping_trials(self.perception(name), self.catalog, settings, label=label, cache_dir=self.cache_dir,
+                                           progress=lambda t: self.say(f"    {t.object}: {t.reason}")))
+        section = grasping_section(results, note=f"{settings.scenes} scene(s) of {settings.objects_per_scene} objects per network set.")
+        write_section(self.out, section)
+
+    def _example(self) -> None:
+        from selfpose.evaluate.experiments import example_figure
+
+        example_figure(self.out, self.perception(f"{self.profile.name}-synthetic"), self.perception(self.round_set_name(self.settings.rounds)), self.heldout_root)
+
+    def _labels(self) -> None:
+        from selfpose.evaluate.labels import labels_section
+
+        write_section(self.out, labels_section([self.round_root(r) for r in range(1, self.settings.rounds + 1)], self.catalog, self.state.stages))
+
+    def _report(self) -> None:
+        from selfpose.evaluate.report import write_report
+
+        write_section(self.out, self.summary_section())
+        html, _ = write_report(self.out, title=f"selfpose run, {self.profile.name} profile")
+        self.say(f"    wrote {html}")
+
+    def summary_section(self) -> Section:
+        stages = self.state.stages
+        machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+        return Section(
+            name="summary", title="The run", order=0,
+            text=[f"Profile {self.profile.name}: objects {', '.join(self.profile.objects)}. Machine: {machine}. "
+                  f"Stages that ran before an interruption keep their time from then."],
+            tables=[Table("Time per stage", ["stage", "seconds", "minutes"], [[k, v, v / 60] for k, v in stages.items()] +
+                          [["total", sum(stages.values()), sum(stages.values()) / 60]])],
+            figures={"stages": stages, "settings": self.state.settings},
+        )
