@@ -1,0 +1,130 @@
+"""PoseCNN against the particle filter (paper IV-B): ADD / ADD-S AUC per object and mean, time per object.
+
+The world frames and the scoring are the pose initialization benchmark's
+(``bench_estimation.py``: every object of the profile on the table, camera at
+55° and 0.5 m, a random reachable azimuth, seeds 70,000 +; errors against the
+oracle's truth). One estimate per object for every method, no re-initialization:
+
+- PoseCNN: segmentation, Hough centre and predicted centre depth, the rotation
+  head's quaternion; and PoseCNN + SDF refinement (the refinement the particle
+  filter's poses get; PoseCNN + ICP's analogue);
+- the particle filter (PoseRBPF) with RGB and with RGB-D likelihoods, before
+  and after SDF refinement, at ``--particles`` particles.
+
+Each method runs once per frame: its result before refinement and after it are
+two columns. Time per object: segmentation + the estimate (+ refinement); the
+gate's evaluation, which every method runs, apart.
+
+Usage: python benchmarks/bench_posecnn.py [--profile quick] [--frames 10] [--particles 100] [--json out/bench_posecnn.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import replace
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from bench_estimation import score, summarise_variant, world_frames
+
+from selfpose.estimation.initialization import InitSettings, PoseInitializer
+from selfpose.estimation.posecnn import PoseCNNEstimator, PoseCNNSettings
+from selfpose.objects.catalog import Catalog
+from selfpose.train.perception import load_perception
+from selfpose.train.profiles import get_profile
+from selfpose.train.rotation_head import profile_rotation_head, rotation_head_checkpoint
+
+#: stages that make an estimate before refinement, per method (the evaluation is every method's)
+ESTIMATE_STAGES = {"posecnn": ("segmentation", "regression"), "rbpf": ("segmentation", "filter")}
+
+
+def object_times(rows: list[dict], family: str) -> dict:
+    """Median (and 90th percentile) seconds per object: the estimate, + refinement, the evaluation."""
+    est = [sum(r["times"][s] for s in ESTIMATE_STAGES[family]) for r in rows]
+    ref = [e + r["times"]["refinement"] for e, r in zip(est, rows)]
+    ev = [r["times"]["evaluation"] for r in rows]
+    return {"estimate_median_s": float(np.median(est)), "estimate_p90_s": float(np.percentile(est, 90)),
+            "refined_median_s": float(np.median(ref)), "refined_p90_s": float(np.percentile(ref, 90)),
+            "evaluation_median_s": float(np.median(ev))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--particles", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=70_000)
+    ap.add_argument("--no-rbpf", action="store_true", help="PoseCNN only")
+    ap.add_argument("--json", type=Path, default=Path("out/bench_posecnn.json"))
+    args = ap.parse_args()
+
+    import torch
+
+    from selfpose.render.renderer import Renderer
+
+    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
+    print(f"machine: {machine}")
+    profile = get_profile(args.profile)
+    catalog = Catalog()
+    renderer = Renderer()
+    perception = load_perception(profile, catalog, renderer=renderer)
+    names = list(perception.classes)
+    t0 = time.perf_counter()
+    trained = not rotation_head_checkpoint(profile, perception).is_file()
+    head = profile_rotation_head(profile, perception, renderer=renderer)
+    head_s = time.perf_counter() - t0
+    print(f"rotation head: {'trained in' if trained else 'loaded in'} {head_s:.0f} s ({profile.rotation_head_training.steps} steps)")
+
+    base = InitSettings()
+    methods = {"posecnn": PoseCNNEstimator(perception, head, PoseCNNSettings(refinement=True, refine=base.refine, gate=base.gate), renderer=renderer)}
+    if not args.no_rbpf:
+        for depth in (False, True):
+            s = replace(base, filter=replace(base.filter, particles=args.particles, use_depth=depth), max_attempts=1)
+            methods[f"rbpf-{'rgbd' if depth else 'rgb'}-{args.particles}"] = PoseInitializer(perception, s, renderer=renderer)
+    rows: dict[str, list[dict]] = {m: [] for m in methods}
+    t_start = time.perf_counter()
+    for k, (frame, truth) in enumerate(world_frames(names, args.frames, args.seed, catalog)):
+        for m, estimator in methods.items():
+            rows[m] += score(estimator(frame.rgb, frame.depth, frame.K, names), truth, perception)
+        pc = rows["posecnn"][-len(names):]
+        print(f"frame {k + 1}/{args.frames}: PoseCNN ADD-S (mm) " + ", ".join(f"{r['name']} {r['filter']['add_s_m'] * 1000:.0f}/{r['refined']['add_s_m'] * 1000:.0f}" for r in pc)
+              + f"  [{time.perf_counter() - t_start:.0f} s]", flush=True)
+
+    table = {}
+    for m, r in rows.items():
+        family = "posecnn" if m == "posecnn" else "rbpf"
+        label = "PoseCNN" if m == "posecnn" else f"PoseRBPF {'RGB-D' if 'rgbd' in m else 'RGB'} ({args.particles})"
+        times = object_times(r, family)
+        table[label] = {**summarise_variant(r, "filter", names), "time_median_s": times["estimate_median_s"], "time_p90_s": times["estimate_p90_s"]}
+        table[f"{label} + SDF"] = {**summarise_variant(r, "refined", names), "time_median_s": times["refined_median_s"], "time_p90_s": times["refined_p90_s"]}
+        table[label]["evaluation_median_s"] = table[f"{label} + SDF"]["evaluation_median_s"] = times["evaluation_median_s"]
+    rot = {label: float(np.median([r["filter" if "SDF" not in label else "refined"]["rotation_deg"] for r in rows["posecnn"]])) for label in ("PoseCNN", "PoseCNN + SDF")}
+    result = {"profile": profile.name, "objects": names, "frames": args.frames, "machine": machine,
+              "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "head_training_s": head_s if trained else None,
+              "head_settings": profile.rotation_head_training.__dict__, "methods": table, "posecnn_rotation_median_deg": rot}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({**result, "rows": rows}, indent=1, default=float))
+
+    n = len(rows["posecnn"])
+    print(f"\nADD / ADD-S AUC (up to 10 cm), one estimate per object, {n} objects in {args.frames} frames")
+    print(f"{'method':24s} {'ADD':>6s} {'ADD-S':>6s}   " + "  ".join(f"{c[:14]:>14s}" for c in names) + "   time/object median (p90)")
+    for label, s in table.items():
+        per = "  ".join(f"{s['per_object'][c]['add_auc']:.2f}/{s['per_object'][c]['add_s_auc']:.2f}".rjust(14) for c in names)
+        print(f"{label:24s} {s['add_auc']:6.3f} {s['add_s_auc']:6.3f}   {per}   {s['time_median_s']:.2f} s ({s['time_p90_s']:.2f} s)")
+    print("(per object: ADD / ADD-S AUC; time: segmentation + estimate (+ refinement); the gate's evaluation apart, "
+          f"median {table['PoseCNN']['evaluation_median_s']:.2f} s for PoseCNN)")
+    print(f"PoseCNN's median rotation error (symmetry-aware): {rot['PoseCNN']:.1f}° regressed, {rot['PoseCNN + SDF']:.1f}° refined")
+    if not args.no_rbpf:
+        rgb = table[f"PoseRBPF RGB ({args.particles}) + SDF"]
+        beats = all(rgb[k] > table[p][k] for p in ("PoseCNN", "PoseCNN + SDF") for k in ("add_auc", "add_s_auc"))
+        print(f"the paper's finding (RGB PoseRBPF + SDF beats PoseCNN with and without refinement, ADD and ADD-S): {'holds' if beats else 'does not hold'} here")
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
