@@ -43,8 +43,13 @@ class HeldoutSettings:
 
 
 def make_heldout(root: str | Path, objects: Sequence[str], catalog, settings: HeldoutSettings = HeldoutSettings(), *,
-                 cache_dir=None, renderer=None, progress: Callable[[str], None] | None = None) -> Path:
-    """Write the held-out set to ``root`` (once: a finished set is reused); returns ``root``."""
+                 cache_dir=None, renderer=None, progress: Callable[[str], None] | None = None, world_config=None) -> Path:
+    """Write the held-out set to ``root`` (once: a finished set is reused); returns ``root``.
+
+    ``world_config``: the cell's :class:`~selfpose.world.config.WorldConfig` (its seed is replaced by the held-out seed).
+    """
+    from dataclasses import replace
+
     from selfpose.collect.waypoints import DEFAULT_POLICY, reachable_views
     from selfpose.world.config import WorldConfig
     from selfpose.world.factory import make_world
@@ -54,7 +59,8 @@ def make_heldout(root: str | Path, objects: Sequence[str], catalog, settings: He
         return root
     objects = list(objects)
     models = {n: catalog.get(n) for n in objects}
-    with make_world(WorldConfig(seed=settings.seed), catalog, cache_dir) as world, BopWriter(root, models, renderer=renderer) as writer:
+    config = replace(world_config, seed=settings.seed) if world_config is not None else WorldConfig(seed=settings.seed)
+    with make_world(config, catalog, cache_dir) as world, BopWriter(root, models, renderer=renderer) as writer:
         start = len(writer.completed_scenes())
         for k in range(start, settings.scenes):
             rng = np.random.default_rng((settings.seed, k))

@@ -36,6 +36,8 @@ import numpy as np
 from selfpose.cache import atomic_write_bytes
 from selfpose.evaluate.heldout import HeldoutSettings
 from selfpose.evaluate.results import Plot, Section, Series, Table, write_section
+from selfpose.train.profiles import Profile
+from selfpose.world.config import WorldConfig
 
 RUN_FILE = "run.json"
 BASE_STAGES = ("catalog", "synthetic", "heldout")
@@ -107,20 +109,22 @@ class RunState:
 class MainJob:
     """One run of the main job into ``out``; :meth:`run` does (or resumes) every stage."""
 
-    def __init__(self, out: str | Path, profile: str = "quick", *, settings: RunSettings | None = None, cache_dir=None,
-                 say: Callable[[str], None] = print, progress: bool = True, stop_after: str | None = None):
+    def __init__(self, out: str | Path, profile: str | Profile = "quick", *, settings: RunSettings | None = None, cache_dir=None,
+                 say: Callable[[str], None] = print, progress: bool = True, stop_after: str | None = None,
+                 world_config: Callable[[int], WorldConfig] | None = None):
         from selfpose.objects.catalog import Catalog
         from selfpose.train.profiles import get_profile
 
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.profile = get_profile(profile)
-        self.settings = settings or run_settings(profile)
+        self.profile = get_profile(profile) if isinstance(profile, str) else profile
+        self.settings = settings or run_settings(self.profile.name)
+        self.world_config = world_config or (lambda seed: WorldConfig(seed=seed))
         self.cache_dir = cache_dir
         self.say = say
         self.progress = progress
         self.stop_after = stop_after  # a stage name: stop once it is done (tests of resuming)
-        self.state = RunState.open(self.out, profile, self.settings)
+        self.state = RunState.open(self.out, self.profile.name, self.settings)
         self.catalog = Catalog(cache_dir)
         self._perception: dict[str, object] = {}
 
@@ -233,14 +237,13 @@ class MainJob:
         from selfpose.evaluate.heldout import make_heldout
 
         make_heldout(self.heldout_root, list(self.profile.objects), self.catalog, self.settings.heldout, cache_dir=self.cache_dir,
-                     progress=lambda m: self.say(f"    {m}"))
+                     progress=lambda m: self.say(f"    {m}"), world_config=self.world_config(0))
 
     def _collect(self, r: int) -> None:
         from selfpose.collect.interaction import Interactor
         from selfpose.collect.loop import Collector, CollectSettings, Curriculum
         from selfpose.collect.waypoints import DEFAULT_POLICY
         from selfpose.estimation.initialization import PoseInitializer
-        from selfpose.world.config import WorldConfig
         from selfpose.world.factory import make_world
 
         perception = self.perception(self._newest_name(r - 1))
@@ -249,7 +252,7 @@ class MainJob:
         settings = CollectSettings(scenes=self.settings.scenes_per_round, curriculum=Curriculum(single_object_scenes=len(names) if r == 1 else 0),
                                    policy=replace(DEFAULT_POLICY, frame_step_deg=self.settings.frame_step_deg), seed=seed)
         truth_log = self.round_root(r) / "truth.jsonl"
-        with make_world(WorldConfig(seed=seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
+        with make_world(self.world_config(seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
             def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
                 if saved:
                     truth = world.oracle.truth(frame)

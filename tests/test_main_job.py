@@ -1,0 +1,147 @@
+"""The main job's stages resume where a run stopped; the experiments produce every table on a tiny run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from selfpose.evaluate.main_job import MainJob, RunSettings
+from selfpose.evaluate.results import read_sections
+
+STAGE_METHODS = {"_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1",
+                 "_poses": "poses", "_grasping": "grasping", "_example": "example", "_labels": "labels", "_report": "report"}
+
+
+def _recording(monkeypatch, calls: list[str], interrupt: str | None = None):
+    """Replace every stage's work by a recorder; ``interrupt`` raises KeyboardInterrupt in that stage (a user's Ctrl-C)."""
+    def make(stage):
+        def work(self, *args):
+            name = f"{stage}-{args[0]}" if args else stage
+            if name == interrupt:
+                raise KeyboardInterrupt
+            calls.append(name)
+        return work
+
+    for method, stage in STAGE_METHODS.items():
+        monkeypatch.setattr(MainJob, method, make(stage))
+    for method, stage in (("_collect", "collect"), ("_finetune", "finetune"), ("_evaluate_round", "evaluate")):
+        monkeypatch.setattr(MainJob, method, make(stage))
+
+
+def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, monkeypatch):
+    settings = RunSettings(rounds=2, shares=(0.5, 1.0))
+    calls: list[str] = []
+    _recording(monkeypatch, calls, interrupt="finetune-1")
+    with pytest.raises(KeyboardInterrupt):
+        MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
+    assert calls == ["catalog", "synthetic", "heldout", "collect-1"]
+    recorded = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert list(recorded["stages"]) == calls and all(v >= 0 for v in recorded["stages"].values())
+
+    calls.clear()
+    _recording(monkeypatch, calls)
+    MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
+    assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "poses", "grasping", "example", "labels", "report"]
+
+    # a run folder is not reused with other settings
+    with pytest.raises(ValueError, match="other settings"):
+        MainJob(tmp_path / "run", "quick", settings=RunSettings(rounds=3), say=lambda _: None)
+
+
+def test_loop_and_experiment_run_only_what_they_need(tmp_path, monkeypatch):
+    calls: list[str] = []
+    _recording(monkeypatch, calls)
+    job = MainJob(tmp_path / "run", "quick", settings=RunSettings(rounds=2), say=lambda _: None)
+    job.run_rounds()
+    assert calls == ["catalog", "synthetic", "heldout", "collect-1", "finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2"]
+    calls.clear()
+    job.run_experiment("table1")
+    assert calls == ["splits", "table1"]
+    calls.clear()
+    job.run_experiment("grasping")
+    assert calls == ["grasping"]
+    with pytest.raises(ValueError, match="unknown experiment"):
+        job.run_experiment("table3")
+
+
+# -- the experiments on a tiny run -------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, renderer, cache):
+    """Two objects' tiny networks as two registered sets, and a held-out set of 1 scene × 2 views in a small world."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from collect_doubles import small_world_config
+    from test_finetune import AE, SEG
+
+    from selfpose.evaluate.heldout import HeldoutSettings, make_heldout
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.autoencoder import train_autoencoder
+    from selfpose.train.perception import load_set
+    from selfpose.train.registry import ModelSet
+    from selfpose.train.segmentation import train_segmentation
+
+    names = ["foam_brick", "cracker_box"]
+    catalog = Catalog(cache)
+    models = {n: catalog.get(n) for n in names}
+    folder = tmp_path_factory.mktemp("tiny-run")
+    sets = {}
+    for label, seed in (("synthetic", 0), ("+100% real", 1)):
+        seg = train_segmentation([models[n] for n in names], SEG, seed=seed, out_dir=folder / f"seg{seed}", progress=False, renderer=renderer)
+        aes = {n: str(train_autoencoder(models[n], AE, seed=seed, out_dir=folder / f"{n}{seed}", progress=False, renderer=renderer)) for n in names}
+        sets[label] = load_set(ModelSet(f"tiny-{seed}", "tiny", str(seg), aes, codebook_step_deg=30.0), catalog, cache_dir=cache, renderer=renderer)
+    heldout = make_heldout(folder / "heldout", names, catalog, HeldoutSettings(scenes=1, objects_per_scene=2, views_per_scene=2),
+                           cache_dir=cache, renderer=renderer, world_config=small_world_config())
+    return folder, sets, heldout
+
+
+def _finite_cells(table) -> bool:
+    return all(isinstance(c, str) or (c is not None and math.isfinite(c)) for row in table.rows for c in row[1:])
+
+
+def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, renderer, cache):
+    from dataclasses import replace
+
+    from selfpose.estimation.initialization import InitSettings
+    from selfpose.evaluate.experiments import VARIANTS, example_figure, pose_figure, pose_scores, table1
+    from selfpose.evaluate.heldout import heldout_images
+    from selfpose.evaluate.report import write_report
+
+    folder, sets, heldout = tiny
+    run = folder / "run"
+    assert len(heldout_images(heldout)) == 2
+
+    t1 = table1(run, sets, heldout)
+    (f1,) = t1.tables
+    assert f1.columns == ["object", "synthetic", "+100% real"]
+    assert [r[0] for r in f1.rows] == ["foam_brick", "cracker_box", "MEAN"]
+    assert all(0.0 <= c <= 1.0 for r in f1.rows for c in r[1:] if c is not None)
+    assert f1.rows[-1][1] is not None and math.isfinite(f1.rows[-1][1])
+
+    fast = replace(InitSettings(), max_attempts=1, time_budget_s=5.0, filter=replace(InitSettings().filter, particles=20))
+    by_share = {label: pose_scores(p, heldout, fast, renderer=renderer, cache_dir=cache) for label, p in sets.items()}
+    by_particles = {20: by_share["+100% real"], 10: pose_scores(sets["+100% real"], heldout, fast, particles=10, renderer=renderer, cache_dir=cache)}
+    poses = pose_figure(run, by_share, by_particles, "tiny")
+    add_s, add, per_object, times, particles = poses.tables
+    for t in (add_s, add):
+        assert t.columns == ["filter", "synthetic", "+100% real"] and [r[0] for r in t.rows] == [v.label for v in VARIANTS] and _finite_cells(t)
+        assert all(0.0 <= c <= 1.0 for r in t.rows for c in r[1:])
+    assert [r[0] for r in per_object.rows] == ["cracker_box", "foam_brick"]
+    assert times.columns == ["networks", "RGB", "RGB-D"] and _finite_cells(times) and all(c > 0 for r in times.rows for c in r[1:])
+    assert particles.columns == ["filter", "10", "20"] and _finite_cells(particles)
+    assert len(poses.plots) == 4 and all(len(s.x) == len(s.y) for p in poses.plots for s in p.series)
+
+    example = example_figure(run, sets["synthetic"], sets["+100% real"], heldout)
+    assert len(example.images) == 2 and all((run / i.path).stat().st_size > 1000 for i in example.images)
+
+    assert [s.name for s in read_sections(run)] == ["table1", "poses", "example"]
+    html, md = write_report(run)
+    text = html.read_text()
+    assert text.count("<table") >= 6 and "Table I" in text and md.is_file()
+    raw = json.loads((run / "results" / "poses.json").read_text())
+    assert np.isfinite(raw["figures"]["by_share"]["synthetic"]["RGB-D + SDF"]["add_s_auc"])
