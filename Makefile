@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(BIN)/selfpose demo --profile $(PROFILE) --out $(OUT)
+	$(BIN)/selfpose run --profile $(PROFILE) --out $(OUT)
 
 test: $(STAMP) browser
 	$(BIN)/ruff check src tests benchmarks

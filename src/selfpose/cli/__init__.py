@@ -12,7 +12,6 @@ import typer
 from selfpose.cli.collect import collect
 from selfpose.cli.common import run_guarded
 from selfpose.cli.dataset import app as dataset_app
-from selfpose.cli.demo import demo
 from selfpose.cli.estimate import estimate
 from selfpose.cli.grasps import app as grasps_app
 from selfpose.cli.models import app as models_app
@@ -39,7 +38,6 @@ app.add_typer(grasps_app, name="grasps")
 app.add_typer(models_app, name="models")
 app.command()(estimate)
 app.command()(collect)
-app.command()(demo)
 app.command()(run)
 app.command()(loop)
 app.command()(experiment)

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from selfpose.cli.common import CacheOption, UserError
+from selfpose.cli.models import ModelsOption, resolve_models
 from selfpose.cli.train import ProfileOption
 
 
@@ -23,10 +24,11 @@ def collect(
     frame_step: Annotated[float | None, typer.Option("--frame-step", help="Degrees of azimuth between two frames of the sweep.")] = None,
     particles: Annotated[int | None, typer.Option("--particles", min=1, help="Particles per object while tracking (default 100).")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the world and of the run.")] = 0,
+    models: ModelsOption = None,
     cache: CacheOption = None,
 ) -> None:
     """Present objects, initialize and track their poses over the way points, save verified frames, push or grasp, repeat."""
-    from selfpose.cli.estimate import _known_names, _load_perception, _profile, _renderer
+    from selfpose.cli.estimate import _known_names, _profile, _renderer
     from selfpose.collect.interaction import Interactor
     from selfpose.collect.loop import Collector, CollectSettings, Curriculum
     from selfpose.collect.waypoints import DEFAULT_POLICY
@@ -54,7 +56,7 @@ def collect(
         raise UserError(str(e)) from e
     catalog = Catalog(cache)
     with _renderer() as renderer:
-        perception = _load_perception(prof, catalog, cache, renderer)
+        perception = resolve_models(prof, models, catalog, cache, renderer)
         with make_world(WorldConfig(seed=seed), catalog, cache) as world, PoseInitializer(perception, renderer=renderer, cache_dir=cache) as init:
             interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=cache) if interaction != "none" else None
             collector = Collector(world.robot, world.camera, world.workspace, init, interactor, settings)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -40,6 +41,53 @@ def _overridden(cfg, steps: int | None, precision: str | None):
             raise UserError(str(e)) from e
         cfg = replace(cfg, precision=precision)
     return cfg if steps is None else replace(cfg, steps=steps)
+
+
+@app.command("perception")
+def perception(
+    profile: ProfileOption = "quick",
+    cache: CacheOption = None,
+) -> None:
+    """Everything perception needs, on synthetic images: segmentation, auto-encoders, codebooks; registered as <profile>-synthetic."""
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.perception import register_synthetic, train_perception
+
+    prof = _profile(profile, None)
+    catalog = Catalog(cache)
+    train_perception(prof, catalog, cache_dir=cache, progress=True)
+    typer.echo(f"model set {register_synthetic(prof, catalog, cache).name} (`selfpose models list`)")
+
+
+@app.command("finetune")
+def finetune(
+    datasets: Annotated[list[Path], typer.Argument(help="Collected BOP datasets (`selfpose collect --out ...`).")],
+    name: Annotated[str, typer.Option("--name", help="Name of the new model set.")],
+    profile: ProfileOption = "quick",
+    parent: Annotated[str | None, typer.Option("--parent", help="Model set to continue from (default: <profile>-synthetic).")] = None,
+    share: Annotated[float, typer.Option("--share", help="Share of the datasets' scenes to learn from (0–1], nested by seed.")] = 1.0,
+    cache: CacheOption = None,
+) -> None:
+    """Fine-tune a model set's networks on self-labelled data mixed with synthetic data; register the result."""
+    from selfpose.data.bop import DatasetError
+    from selfpose.data.collected import select_scenes
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.finetune import finetune_perception
+    from selfpose.train.perception import synthetic_set_name
+    from selfpose.train.registry import check_name, get_set
+
+    prof = _profile(profile, None)
+    check_name(name)
+    base = get_set(parent or synthetic_set_name(prof), cache)
+    try:
+        scenes = [sc for d in datasets for sc in select_scenes(d, share, prof.seed)]
+    except (DatasetError, ValueError) as e:
+        raise UserError(str(e)) from e
+    if not scenes:
+        raise UserError(f"no finished scenes in {', '.join(map(str, datasets))}")
+    catalog = Catalog(cache)
+    models = {n: catalog.get(n) for n in base.objects}
+    child = finetune_perception(base, prof, models, scenes, name, cache_dir=cache, progress=True)
+    typer.echo(f"model set {child.name}: fine-tuned from {base.name} on {child.data['images']} images of {len(scenes)} scenes")
 
 
 @app.command("segmentation")
