@@ -41,6 +41,18 @@ class HopelessEstimator(TruthEstimator):
         return {n: ObjectPose(n, None, Verdict.failed("not found"), attempts=1) for n in names}
 
 
+class FirstOutOfReachEstimator(TruthEstimator):
+    """The first initialization puts its object 1.5 m further along the camera's axis (out of the arm's reach); then the truth."""
+
+    def initialize(self, frame, names, budget_s):
+        poses = super().initialize(frame, names, budget_s)
+        if len(self.calls) == 1:
+            T = poses[names[0]].T_cam_obj.copy()
+            T[2, 3] += 1.5
+            poses[names[0]].T_cam_obj = T
+        return poses
+
+
 def test_the_bin_holds_what_is_inside_its_walls_below_its_rim():
     b = Bin((0.4, 0.5), (0.3, 0.2), 0.1)
     pts = np.array([[0.4, 0.5, 0.02], [0.54, 0.59, 0.09], [0.56, 0.5, 0.02], [0.4, 0.5, 0.12], [0.4, 0.61, 0.05]])
@@ -131,3 +143,19 @@ def test_the_section_has_a_row_per_network_set_and_survives_the_round_trip(tmp_p
     assert sorted(failures.rows) == [["dropped", 1, 0], ["init timeout", 1, 0], ["slipped", 0, 1]]
     back = read_section(write_section(tmp_path, section))
     assert back.tables[0].rows == table.rows and back.figures["results"][0]["trials"][0]["grasp_s"] is None
+
+
+def test_an_object_no_grasp_could_start_on_is_tried_again_after_the_others(cache):
+    seen = {}
+
+    def estimator(world):
+        seen["e"] = FirstOutOfReachEstimator(world)
+        return seen["e"]
+
+    result = grasping_trials(None, Catalog(cache), tiny(), estimator=estimator, cache_dir=cache)
+    second, first = result.trials  # the first object's trial ends last
+    assert (second.success, first.success) == (True, True), (second.reason, first.reason)
+    assert first.detail["deferred"]["reason"] == "no IK" and "deferred" not in second.detail
+    # its unreachable pose was kept, failed the re-evaluation before the other's grasp and was initialized again as an obstacle
+    assert first.object in second.reevaluated and first.object in second.reinitialized and first.init_calls == 1
+    assert seen["e"].calls[0] == (first.object,)

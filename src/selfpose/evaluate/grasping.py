@@ -5,7 +5,10 @@ Protocol (:func:`grasping_trials`), as the paper runs it on the real robot:
 - ``scenes`` clutter scenes of ``objects_per_scene`` objects, drawn per scene from
   the seed (which objects, and the order they are picked in) and put out by the
   workspace with a fixed seed per scene;
-- one trial per object, in that drawn order. Before each grasp the camera takes
+- one trial per object, in that drawn order, except that an object for which no
+  grasp could even start (every candidate unreachable or colliding, before
+  the arm moved) is tried again once the others are gone, its trial's times
+  summed over both tries. Before each grasp the camera takes
   the standard view (about 0.5 m, 55°) and every object still on the table that
   has a pose is re-evaluated there (the gate, after SDF refinement). The target
   is initialized again if it has no pose or failed, until it passes or its
@@ -344,7 +347,8 @@ class TrialRunner:
         except CommandRefused as e:  # the trial fails with its reason; the run goes on
             attempt.refused = f"{type(e).__name__}: {e}"
         attempt.grasp_robot_s = self.clock() - t_robot
-        self.known.pop(target, None)
+        if attempt.grasp is None or attempt.grasp.grasp_index is not None:  # the arm went for it: where it is now is unknown
+            self.known.pop(target, None)
         return attempt
 
 
@@ -439,12 +443,21 @@ def grasping_trials(perception, catalog, settings: GraspingSettings = GraspingSe
                 names = scene_objects(pool, s.objects_per_scene, s.seed, scene)
                 world.workspace.present(names=names, seed=s.seed * 7919 + scene)
                 runner.new_scene()
-                for k, target in enumerate(names):
-                    if s.trials is not None and len(trials) >= s.trials:
-                        break
+                queue, first_tries, k = list(names), {}, 0
+                while queue and (s.trials is None or len(trials) < s.trials):
+                    target = queue.pop(0)
                     if target not in world.workspace.names():
                         continue  # a person took it out of the bin with an earlier trial's object
-                    trial = _trial(world, runner, scene, target, into_bin, hulls, np.random.default_rng((s.seed, scene, k)))
+                    trial, gone = _trial(world, runner, scene, target, into_bin, hulls, np.random.default_rng((s.seed, scene, k)))
+                    k += 1
+                    if trial.detail.get("untouched") and target not in first_tries and len(world.workspace.names()) > 1:
+                        first_tries[target] = trial  # no grasp it could start: try again once the others are gone
+                        queue.append(target)
+                        continue
+                    if target in first_tries:
+                        trial = _merged(first_tries[target], trial)
+                    for iid in gone:  # a person empties the bin and takes the target away, wherever it ended
+                        world.workspace.remove(iid)
                     trials.append(trial)
                     if progress is not None:
                         progress(trial)
@@ -456,8 +469,8 @@ def grasping_trials(perception, catalog, settings: GraspingSettings = GraspingSe
 
 
 def _trial(world: SimWorld, runner: TrialRunner, scene: int, target: str, into_bin: Bin, hulls: Mapping[str, np.ndarray],
-           rng: np.random.Generator) -> Trial:
-    """Run one trial with the robot side, then judge it from the world's truth and take the object away."""
+           rng: np.random.Generator) -> tuple[Trial, list[int]]:
+    """Run one trial with the robot side, then judge it from the world's truth: (trial, instances a person takes away)."""
     iid = next(o.instance_id for o in world.oracle.objects() if o.name == target)
     attempt = runner.pick(target, rng)
     trial = Trial(scene, target, False, "init timeout", attempt.init_s, attempt.obstacles_s, reevaluated=attempt.reevaluated,
@@ -468,7 +481,7 @@ def _trial(world: SimWorld, runner: TrialRunner, scene: int, target: str, into_b
             trial.grasp_s = g.times["select"] + g.times["plan"] + attempt.grasp_robot_s
             trial.detail = {"grasp_reason": g.reason, "grasp_index": g.grasp_index, "rejected": g.rejected,
                             "select_s": round(g.times["select"], 3), "plan_s": round(g.times["plan"], 3),
-                            "robot_s": round(attempt.grasp_robot_s, 3), "returned": g.returned}
+                            "robot_s": round(attempt.grasp_robot_s, 3), "returned": g.returned, "untouched": g.grasp_index is None}
         world.robot.move_to_joints(runner.view().joints)  # as the next look would: what was let go has landed by then
         T = world.oracle.T_base_obj(iid)
         trial.success = in_bin(into_bin, runner.models[target], T, hulls[target])
@@ -482,10 +495,14 @@ def _trial(world: SimWorld, runner: TrialRunner, scene: int, target: str, into_b
         trial.reason, trial.detail["error"] = "robot refused", attempt.refused
     elif attempt.grasp is not None:
         trial.reason = ("wrong object" if binned else "dropped") if attempt.grasp.reason == "ok" else attempt.grasp.reason
-    # a person empties the bin and takes the target away, wherever it ended
-    for iid_gone in [iid, *(o.instance_id for o in binned)]:
-        world.workspace.remove(iid_gone)
-    return trial
+    return trial, [iid, *(o.instance_id for o in binned)]
+
+
+def _merged(first: Trial, final: Trial) -> Trial:
+    """One trial of an object tried twice (no grasp could start the first time): its times summed, the final outcome."""
+    return dataclasses.replace(final, init_s=first.init_s + final.init_s, obstacles_s=first.obstacles_s + final.obstacles_s,
+                               grasp_s=first.grasp_s + final.grasp_s, init_calls=first.init_calls + final.init_calls,
+                               detail={**final.detail, "deferred": {"reason": first.reason, "rejected": first.detail.get("rejected")}})
 
 
 def _settings_record(s: GraspingSettings) -> dict[str, Any]:
