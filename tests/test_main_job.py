@@ -11,7 +11,7 @@ import pytest
 from selfpose.evaluate.main_job import MainJob, RunSettings
 from selfpose.evaluate.results import read_sections
 
-STAGE_METHODS = {"_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1",
+STAGE_METHODS = {"_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1", "_gap": "gap",
                  "_poses": "poses", "_grasping": "grasping", "_example": "example", "_labels": "labels", "_report": "report"}
 
 
@@ -44,7 +44,7 @@ def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, mo
     calls.clear()
     _recording(monkeypatch, calls)
     MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
-    assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "poses", "grasping", "example", "labels", "report"]
+    assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "gap", "poses", "grasping", "example", "labels", "report"]
 
     # a run folder is not reused with other settings
     with pytest.raises(ValueError, match="other settings"):
@@ -118,10 +118,20 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
 
     t1 = table1(run, sets, heldout)
     (f1,) = t1.tables
-    assert f1.columns == ["object", "synthetic", "+100% real"]
+    assert f1.columns == ["object", "synthetic", "+100% real", "paper synthetic", "paper +100% real"]
     assert [r[0] for r in f1.rows] == ["foam_brick", "cracker_box", "MEAN"]
-    assert all(0.0 <= c <= 1.0 for r in f1.rows for c in r[1:] if c is not None)
+    assert all(0.0 <= c <= 1.0 for r in f1.rows for c in r[1:] if c is not None) and f1.rows[0][3] == pytest.approx(0.122)
     assert f1.rows[-1][1] is not None and math.isfinite(f1.rows[-1][1])
+
+    from test_finetune import SEG
+
+    from selfpose.evaluate.experiments import sim_to_real_gap
+    from selfpose.train.profiles import Profile
+
+    gap = sim_to_real_gap(run, sets["synthetic"], Profile("tiny", ("foam_brick", "cracker_box"), segmentation=SEG), heldout, n_scenes=2, renderer=renderer)
+    (t,) = gap.tables
+    assert [r[0] for r in t.rows] == ["foam_brick", "cracker_box"] and [r[1] for r in t.rows] == ["textureless", "none"]
+    assert all(math.isfinite(r[2]) and math.isfinite(r[3]) for r in t.rows) and t.rows[0][5] == pytest.approx(0.122)
 
     fast = replace(InitSettings(), max_attempts=1, time_budget_s=5.0, filter=replace(InitSettings().filter, particles=20))
     by_share = {label: pose_scores(p, heldout, fast, renderer=renderer, cache_dir=cache) for label, p in sets.items()}
@@ -139,7 +149,7 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     example = example_figure(run, sets["synthetic"], sets["+100% real"], heldout)
     assert len(example.images) == 2 and all((run / i.path).stat().st_size > 1000 for i in example.images)
 
-    assert [s.name for s in read_sections(run)] == ["table1", "poses", "example"]
+    assert [s.name for s in read_sections(run)] == ["table1", "gap", "poses", "example"]
     html, md = write_report(run)
     text = html.read_text()
     assert text.count("<table") >= 6 and "Table I" in text and md.is_file()

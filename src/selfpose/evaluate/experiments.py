@@ -26,6 +26,15 @@ from selfpose.evaluate.results import Image, Plot, Section, Series, Table, write
 
 Say = Callable[[str], None]
 
+#: the paper's Table I (F1 in %): synthetic only, and +100 % real, per object
+PAPER_F1 = {
+    "master_chef_can": (69.3, 93.9), "cracker_box": (84.7, 93.4), "sugar_box": (83.0, 92.6), "tomato_soup_can": (83.6, 91.4),
+    "mustard_bottle": (83.9, 94.2), "tuna_fish_can": (42.3, 91.6), "pudding_box": (61.6, 87.0), "gelatin_box": (66.6, 84.6),
+    "potted_meat_can": (62.9, 88.6), "banana": (79.8, 89.3), "pitcher_base": (51.5, 89.6), "bleach_cleanser": (57.9, 93.4),
+    "bowl": (69.8, 95.4), "mug": (69.2, 91.0), "power_drill": (66.1, 88.5), "wood_block": (64.2, 86.1), "scissors": (36.3, 78.9),
+    "large_marker": (55.5, 77.1), "extra_large_clamp": (15.5, 79.1), "foam_brick": (12.2, 88.9),
+}
+
 
 def _quiet(_: str) -> None:
     pass
@@ -72,7 +81,10 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
         say(f"    F1 {label}: {f1[label]['mean']:.3f}")
     columns = list(f1)
     objects = [n for n in next(iter(f1.values())) if n != "mean"]
-    rows = [[n, *[f1[c][n] for c in columns]] for n in objects] + [["MEAN", *[f1[c]["mean"] for c in columns]]]
+    paper = [PAPER_F1.get(n, (None, None)) for n in objects]
+    rows = [[n, *[f1[c][n] for c in columns], *[None if p[k] is None else p[k] / 100 for k in (0, 1)]] for n, p in zip(objects, paper)]
+    known = [p for p in paper if p[0] is not None]
+    rows.append(["MEAN", *[f1[c]["mean"] for c in columns], *[float(np.mean([p[k] for p in known])) / 100 if known else None for k in (0, 1)]])
     shares = [_share_of(c) for c in columns]
     plot = Plot("Segmentation F1 against the share of real data", "% of the real training data", "F1",
                 [Series(n, [100 * s for s in shares], [f1[c][n] for c in columns]) for n in [*objects, "mean"]], y_range=(0.0, 1.0))
@@ -80,7 +92,8 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
         name="table1", title="Table I: segmentation F1 on the held-out scenes", order=20,
         text=["Per-pixel F1 per object on the held-out images (oracle truth), for the synthetic-only networks and for fine-tuning "
               "from them with a share of the self-labelled training scenes. The paper: 60.8 → 88.7 mean over 20 objects."],
-        tables=[Table("F1 per object", ["object", *columns], rows)], plots=[plot], figures={"f1": f1},
+        tables=[Table("F1 per object (the paper's on its real test set beside ours)", ["object", *columns, "paper synthetic", "paper +100% real"], rows)],
+        plots=[plot], figures={"f1": f1},
     )
     write_section(run_dir, section)
     return section
@@ -88,6 +101,42 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
 
 def _share_of(label: str) -> float:
     return 0.0 if label == "synthetic" else float(label.split("%")[0].lstrip("+")) / 100
+
+
+def sim_to_real_gap(run_dir: Path, perception, profile, heldout: Path, n_scenes: int = 40, renderer=None) -> Section:
+    """Per object, the synthetic-only networks' F1 on unseen synthetic scenes against the held-out world scenes, beside the paper's."""
+    from selfpose.data.synthetic import SyntheticScenes
+    from selfpose.evaluate.perception import SegmentationScore
+    from selfpose.objects.ycb import ycb_spec
+    from selfpose.perception.detector import ObjectDetector
+
+    cfg = replace(profile.segmentation.synthetic, width=640, height=480)
+    scenes = SyntheticScenes([perception.models[n] for n in perception.classes], cfg, seed=profile.seed + 10_000, renderer=renderer)
+    detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
+    synthetic = SegmentationScore(list(perception.classes))
+    for i in range(n_scenes):
+        sample = scenes.sample(i)
+        synthetic.add(detector(sample.rgb, sample.depth).labels, sample.labels)
+    world = score_segmentation(perception, heldout)
+    syn_f1, world_f1 = synthetic.f1(), world.f1()
+
+    def difference(name: str) -> str:
+        try:
+            return ycb_spec(name).world_difference
+        except KeyError:
+            return "?"
+
+    rows = [[n, difference(n), syn_f1[n], world_f1[n], world_f1[n] - syn_f1[n], PAPER_F1.get(n, (None,))[0] / 100 if n in PAPER_F1 else None]
+            for n in perception.classes]
+    section = Section(
+        name="gap", title="The simulated sim-to-real gap, before fine-tuning", order=25,
+        text=[f"Synthetic-only networks: F1 on {n_scenes} unseen synthetic scenes (640×480) against the held-out scenes of the simulated cell, "
+              "per object, with how the cell's object differs from its model. The paper's column is its synthetic-only F1 on real images."],
+        tables=[Table("F1, synthetic test scenes against the cell", ["object", "world differs by", "synthetic scenes", "cell", "gap", "paper (real)"], rows)],
+        figures={"synthetic": syn_f1, "world": world_f1},
+    )
+    write_section(run_dir, section)
+    return section
 
 
 # -- the pose figure ---------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ from selfpose.world.config import WorldConfig
 RUN_FILE = "run.json"
 BASE_STAGES = ("catalog", "synthetic", "heldout")
 ROUND_STAGES = ("collect", "finetune", "evaluate")
-EXPERIMENTS = ("table1", "poses", "grasping", "example", "labels")
+EXPERIMENTS = ("table1", "gap", "poses", "grasping", "example", "labels")
 
 
 @dataclass(frozen=True)
@@ -189,6 +189,7 @@ class MainJob:
         steps += [
             ("splits", f"fine-tuning on {', '.join(f'{round(100 * x)}%' for x in s.shares)} of the real data", self._splits),
             ("table1", "Table I: segmentation F1 per object", self._table1),
+            ("gap", "the sim-to-real gap: synthetic test scenes against the cell", self._gap),
             ("poses", "the pose figure: ADD / ADD-S AUC against real data and particles", self._poses),
             ("grasping", f"Table II: grasping, {s.grasp_scenes} scene(s) of {s.grasp_objects} objects, before and after", self._grasping),
             ("example", "the example figure", self._example),
@@ -328,6 +329,13 @@ class MainJob:
         from selfpose.evaluate.experiments import table1
 
         table1(self.out, self._labelled_sets(), self.heldout_root, say=self.say)
+
+    def _gap(self) -> None:
+        from selfpose.evaluate.experiments import sim_to_real_gap
+
+        section = sim_to_real_gap(self.out, self.perception(f"{self.profile.name}-synthetic"), self.profile, self.heldout_root)
+        for row in section.tables[0].rows:
+            self.say(f"    {row[0]}: synthetic {row[2]:.3f}, cell {row[3]:.3f}")
 
     def _poses(self) -> None:
         from selfpose.estimation.initialization import InitSettings
