@@ -116,7 +116,7 @@ def test_untrained_networks_are_one_line_with_the_training_command(tmp_path, fra
     code, _, err = run(monkeypatch, capsys, "--frame", frame_dir, "--object", "mug", "--out", out, "--cache", tmp_path / "cache")
     assert code == 1
     lines = error_lines(err)
-    assert len(lines) == 1 and "does not exist" in lines[0] and "selfpose train segmentation --profile quick" in lines[0], err
+    assert len(lines) == 1 and "no networks of the quick profile" in lines[0] and "selfpose train perception --profile quick" in lines[0], err
     assert not out.exists()
 
 

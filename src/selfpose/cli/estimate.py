@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from selfpose.cli.common import CacheOption, UserError
+from selfpose.cli.models import ModelsOption, resolve_models
 from selfpose.cli.train import ProfileOption
 
 DEFAULT_WORLD_OBJECTS = 5
@@ -40,6 +41,7 @@ def estimate(
     refine: Annotated[bool, typer.Option("--refine", help="--method posecnn: SDF-refine the regressed poses as the filter's are (PoseCNN + ICP's analogue).")] = False,
     budget: Annotated[float | None, typer.Option("--budget", help="Seconds per object for re-initializing failed poses (default: the loop's setting).")] = None,
     evaluate: Annotated[bool, typer.Option("--evaluate", help="--world only: ADD, ADD-S, rotation and translation errors against the world's truth.")] = False,
+    models: ModelsOption = None,
     cache: CacheOption = None,
 ) -> None:
     """Estimate the 6D pose of every named object in one RGB-D frame; write poses.json and overlay.png under --out."""
@@ -54,7 +56,7 @@ def estimate(
     if source == "world":
         put_out, distractors = _world_objects(prof, catalog, objects, name, seed)
         with _renderer() as renderer:
-            perception = _load_perception(prof, catalog, cache, renderer)
+            perception = _load_perception(prof, catalog, cache, renderer, models)
             head = _load_rotation_head(method, prof, perception, cache, renderer)
             _estimate_in_world(out, prof.name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache, head=head)
         return
@@ -62,7 +64,7 @@ def estimate(
     names = _known_names(object_names, prof)
     rgb, depth, K, info = _read_source(frame, bop, image)
     with _renderer() as renderer:
-        perception = _load_perception(prof, catalog, cache, renderer)
+        perception = _load_perception(prof, catalog, cache, renderer, models)
         head = _load_rotation_head(method, prof, perception, cache, renderer)
         estimate_and_report(out, prof.name, perception, rgb, depth, K, names, settings, source=info, renderer=renderer, cache=cache, head=head)
 
@@ -182,16 +184,17 @@ def _renderer():
     return Renderer()
 
 
-def _load_perception(prof, catalog, cache, renderer):
+def _load_perception(prof, catalog, cache, renderer, models: str | None = None):
+    """The networks of ``--models`` (default: the profile's newest set); one-line errors that say how to train them."""
     from selfpose.perception.checkpoint import CheckpointError
-    from selfpose.train.perception import load_perception
+    from selfpose.train.registry import RegistryError
 
     try:
-        return load_perception(prof, catalog, cache_dir=cache, renderer=renderer, progress=True)
+        return resolve_models(prof, models, catalog, cache, renderer)
+    except RegistryError as e:
+        raise UserError(str(e)) from e  # it says how to train them
     except CheckpointError as e:
-        p = prof.name
-        raise UserError(f"{e}; train the {p} profile first: `selfpose train segmentation --profile {p}` and "
-                        f"`selfpose train autoencoder --profile {p}`") from e
+        raise UserError(f"{e}; train the {prof.name} profile again: `selfpose train perception --profile {prof.name}`") from e
 
 
 def _load_rotation_head(method: str, prof, perception, cache, renderer):
