@@ -106,6 +106,7 @@ class GraspingSettings:
         policy: the standard view.
         grasp: grasp-and-place settings (no in-hand turn: the trials only pick and place).
         planner: motion planner settings.
+        scene: the planner's collision model (clearances).
         grasps_per_object: precomputed grasps per object (the paper's 100).
     """
 
@@ -122,6 +123,7 @@ class GraspingSettings:
     policy: ViewPolicy = DEFAULT_POLICY
     grasp: GraspPlaceSettings = GraspPlaceSettings(rotate_rad=0.0)
     planner: PlannerSettings = PlannerSettings()
+    scene: SceneSettings = SceneSettings()
     grasps_per_object: int = 100
 
     def __post_init__(self) -> None:
@@ -171,7 +173,8 @@ class TruthEstimator:
     """A :class:`TrialEstimator` that answers from the world's truth: the ceiling of the trials (and tests' stand-in).
 
     Initialization returns every object's true pose in the frame's believed camera (so it is
-    true in the robot's base frame); re-evaluation accepts a pose within ``tolerance_m`` of the truth.
+    true in the robot's base frame); re-evaluation accepts a pose within ``tolerance_m`` of the
+    truth and returns the truth for it.
     """
 
     def __init__(self, world: SimWorld, tolerance_m: float = 0.02):
@@ -193,8 +196,10 @@ class TruthEstimator:
         self.reevaluated.append(tuple(poses))
         out = {}
         for n, T in poses.items():
-            ok = bool(np.linalg.norm(T[:3, 3] - self.truth(frame, n)[:3, 3]) < self.tolerance_m)
-            out[n] = ObjectPose(n, T, Verdict(ok, 1.0, 0.0, 100, "" if ok else "moved"), method="truth")
+            true = self.truth(frame, n)
+            ok = bool(np.linalg.norm(T[:3, 3] - true[:3, 3]) < self.tolerance_m)
+            # a pose that passes comes back exact, as a perfect refinement would make it
+            out[n] = ObjectPose(n, true if ok else T, Verdict(ok, 1.0, 0.0, 100, "" if ok else "moved"), method="truth")
         return out
 
 
@@ -268,7 +273,7 @@ class TrialRunner:
         self.bin = into_bin
         self.settings = settings
         self.cache_dir = cache_dir
-        self.planner = MotionPlanner(CollisionScene(SceneSettings(), T_hand_cam=robot.T_hand_cam), robot.joint_limits, settings.planner)
+        self.planner = MotionPlanner(CollisionScene(settings.scene, T_hand_cam=robot.T_hand_cam), robot.joint_limits, settings.planner)
         self.known: dict[str, np.ndarray] = {}  # name → latest verified T_base_obj
         self._grasps: dict[str, list] = {}
         self._view: ReachableView | None = None
