@@ -95,7 +95,7 @@ def tiny(tmp_path_factory, renderer, cache):
         seg = train_segmentation([models[n] for n in names], SEG, seed=seed, out_dir=folder / f"seg{seed}", progress=False, renderer=renderer)
         aes = {n: str(train_autoencoder(models[n], AE, seed=seed, out_dir=folder / f"{n}{seed}", progress=False, renderer=renderer)) for n in names}
         sets[label] = load_set(ModelSet(f"tiny-{seed}", "tiny", str(seg), aes, codebook_step_deg=30.0), catalog, cache_dir=cache, renderer=renderer)
-    heldout = make_heldout(folder / "heldout", names, catalog, HeldoutSettings(scenes=1, objects_per_scene=2, views_per_scene=2),
+    heldout = make_heldout(folder / "heldout", names, catalog, HeldoutSettings(scenes=2, objects_per_scene=2, views_per_scene=1),
                            cache_dir=cache, renderer=renderer, world_config=small_world_config())
     return folder, sets, heldout
 
@@ -114,7 +114,14 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
 
     folder, sets, heldout = tiny
     run = folder / "run"
-    assert len(heldout_images(heldout)) == 2
+    from selfpose.data.bop import object_names, read_scene_gt
+
+    images = heldout_images(heldout)
+    assert len(images) == 2
+    names = object_names(heldout)
+    for scene, image_id in images:  # each scene holds its own objects only, once each
+        labelled = [names[label["obj_id"]] for label in read_scene_gt(scene)[image_id]]
+        assert sorted(labelled) == ["cracker_box", "foam_brick"]
 
     t1 = table1(run, sets, heldout)
     (f1,) = t1.tables

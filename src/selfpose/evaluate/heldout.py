@@ -65,6 +65,7 @@ def make_heldout(root: str | Path, objects: Sequence[str], catalog, settings: He
         for k in range(start, settings.scenes):
             rng = np.random.default_rng((settings.seed, k))
             names = sorted(rng.choice(objects, size=min(settings.objects_per_scene, len(objects)), replace=False).tolist(), key=objects.index)
+            world.workspace.clear()  # present() adds to what stands on the table
             world.workspace.present(names=names, seed=settings.seed + k)
             sweep = DEFAULT_POLICY.sweep(world.workspace.centre)
             picks = [sweep[int(i)] for i in np.linspace(0, len(sweep) - 1, settings.views_per_scene).round()]

@@ -106,6 +106,17 @@ class RunState:
         self.save()
 
 
+def _trim_truth_log(log: Path, root: Path) -> None:
+    """Keep the truth of the images of finished scenes only (a resumed collection drops the scene it was in)."""
+    from selfpose.data.bop import dataset_stats
+
+    if not log.is_file():
+        return
+    keep = dataset_stats(root).images if (root / "objects.json").is_file() else 0
+    lines = log.read_text().splitlines()[:keep]
+    atomic_write_bytes(log, "".join(line + "\n" for line in lines).encode())
+
+
 class MainJob:
     """One run of the main job into ``out``; :meth:`run` does (or resumes) every stage."""
 
@@ -253,6 +264,7 @@ class MainJob:
         settings = CollectSettings(scenes=self.settings.scenes_per_round, curriculum=Curriculum(single_object_scenes=len(names) if r == 1 else 0),
                                    policy=replace(DEFAULT_POLICY, frame_step_deg=self.settings.frame_step_deg), seed=seed)
         truth_log = self.round_root(r) / "truth.jsonl"
+        _trim_truth_log(truth_log, self.round_root(r))
         with make_world(self.world_config(seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
             def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
                 if saved:
