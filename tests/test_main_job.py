@@ -11,7 +11,7 @@ import pytest
 from selfpose.evaluate.main_job import MainJob, RunSettings
 from selfpose.evaluate.results import read_sections
 
-STAGE_METHODS = {"_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1", "_gap": "gap",
+STAGE_METHODS = {"_gallery": "gallery", "_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1", "_gap": "gap",
                  "_poses": "poses", "_grasping": "grasping", "_example": "example", "_labels": "labels", "_report": "report"}
 
 
@@ -44,7 +44,7 @@ def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, mo
     calls.clear()
     _recording(monkeypatch, calls)
     MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
-    assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "gap", "poses", "grasping", "example", "labels", "report"]
+    assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "gap", "poses", "grasping", "example", "gallery", "labels", "report"]
 
     # a run folder is not reused with other settings
     with pytest.raises(ValueError, match="other settings"):
@@ -108,7 +108,7 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     from dataclasses import replace
 
     from selfpose.estimation.initialization import InitSettings
-    from selfpose.evaluate.experiments import VARIANTS, example_figure, pose_figure, pose_scores, table1
+    from selfpose.evaluate.experiments import VARIANTS, example_figure, pose_figure, pose_gallery, pose_scores, table1
     from selfpose.evaluate.heldout import heldout_images
     from selfpose.evaluate.report import write_report
 
@@ -156,7 +156,10 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     example = example_figure(run, sets["synthetic"], sets["+100% real"], heldout)
     assert len(example.images) == 2 and all((run / i.path).stat().st_size > 1000 for i in example.images)
 
-    assert [s.name for s in read_sections(run)] == ["table1", "gap", "poses", "example"]
+    gallery = pose_gallery(run, sets["synthetic"], sets["+100% real"], heldout, fast, count=1, renderer=renderer, cache_dir=cache)
+    assert len(gallery.images) == 2 and all((run / i.path).is_file() for i in gallery.images)
+
+    assert [s.name for s in read_sections(run)] == ["table1", "gap", "poses", "example", "gallery"]
     html, md = write_report(run)
     text = html.read_text()
     assert text.count("<table") >= 6 and "Table I" in text and md.is_file()

@@ -264,6 +264,42 @@ def example_figure(run_dir: Path, before, after, heldout: Path, labels: tuple[st
     return section
 
 
+def pose_gallery(run_dir: Path, before, after, heldout: Path, settings, count: int = 4, labels: tuple[str, str] = ("synthetic only", "fine-tuned"),
+                 renderer=None, cache_dir=None) -> Section:
+    """``count`` held-out images with the estimated poses' outlines (green: accepted by the gate, red: not), before and after fine-tuning."""
+    from PIL import Image as PILImage
+
+    from selfpose.data.bop import object_names, read_image, read_scene_gt
+    from selfpose.estimation.initialization import PoseInitializer
+    from selfpose.estimation.overlay import pose_overlay
+    from selfpose.evaluate.heldout import heldout_images
+
+    names = object_names(heldout)
+    images = heldout_images(heldout)
+    picks = [images[int(i)] for i in np.linspace(0, len(images) - 1, min(count, len(images))).round()]
+    gallery = []
+    for k, (scene, image_id) in enumerate(picks):
+        rgb, depth, K = read_image(scene, image_id)
+        objects = [names[lab["obj_id"]] for lab in read_scene_gt(scene)[image_id] if names.get(lab["obj_id"]) in before.classes]
+        for label, perception in zip(labels, (before, after)):
+            with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
+                results = init(rgb, depth, K, objects)
+                overlay = pose_overlay(rgb, K, results, perception.models, init.renderer)
+            rel = f"gallery/{k}_{label.replace(' ', '_')}.png"
+            (Path(run_dir) / rel).parent.mkdir(parents=True, exist_ok=True)
+            PILImage.fromarray(overlay).save(Path(run_dir) / rel)
+            accepted = sum(r.accepted for r in results)
+            gallery.append(Image(rel, f"{scene.name}/{image_id}, {label}: {accepted} of {len(results)} accepted"))
+    section = Section(
+        name="gallery", title="Held-out frames: estimated poses before and after fine-tuning", order=45,
+        text=["Pose initialization (RGB-D filter, SDF refinement, the gate) with each set of networks on the same held-out images; "
+              "outlines of the estimated poses, green where the gate accepted them."],
+        images=gallery,
+    )
+    write_section(run_dir, section)
+    return section
+
+
 def mean_or_nan(values) -> float:
     values = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(values)) if values else float("nan")

@@ -17,7 +17,7 @@ import numpy as np
 
 from selfpose.data.bop import dataset_scenes, dataset_stats, object_names, read_scene_gt
 from selfpose.evaluate.estimation import pose_errors
-from selfpose.evaluate.results import Section, Table
+from selfpose.evaluate.results import Image, Section, Table
 
 TRUTH_LOG = "truth.jsonl"
 
@@ -41,8 +41,8 @@ def label_errors(root: Path, catalog) -> dict[str, list[float]] | None:
     return dict(out)
 
 
-def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float]) -> Section:
-    """Yield and accuracy of the collected labels, per object, over every round's dataset."""
+def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run_dir: Path | None = None) -> Section:
+    """Yield and accuracy of the collected labels, per object, over every round's dataset (with a contact sheet under ``run_dir``)."""
     errors: dict[str, list[float]] = defaultdict(list)
     unscored, images, instances, collect_s = [], 0, 0, 0.0
     for r, root in enumerate(roots, start=1):
@@ -67,8 +67,20 @@ def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float]) -> 
             "(the paper: about 545 per robot hour). Every saved label is scored against the world's truth of its frame (ADD-S)."]
     if unscored:
         text.append(f"Not scored (truth log does not pair with the saved images, e.g. after a resumed collection): {', '.join(unscored)}.")
+    sheets = []
+    if run_dir is not None:
+        from PIL import Image as PILImage
+
+        from selfpose.data.bop_sheet import contact_sheet
+
+        for r, root in enumerate(roots, start=1):
+            if (Path(root) / "objects.json").is_file() and dataset_stats(root).images:
+                rel = f"labels/round{r}.png"
+                (Path(run_dir) / rel).parent.mkdir(parents=True, exist_ok=True)
+                PILImage.fromarray(contact_sheet(root, count=8)).save(Path(run_dir) / rel)
+                sheets.append(Image(rel, f"round {r}: saved frames with their self-made labels' outlines"))
     return Section(
-        name="labels", title="The self-made labels", order=10, text=text,
+        name="labels", title="The self-made labels", order=10, text=text, images=sheets,
         tables=[Table("Label accuracy against the truth", ["object", "labels", "ADD-S median (mm)", "share < 1 cm", "share > 2 cm"], rows)],
         figures={"images": images, "instances": instances, "collect_s": collect_s, "images_per_hour": per_hour,
                  "add_s_median_mm": 1000 * float(np.median(every)) if len(every) else None},

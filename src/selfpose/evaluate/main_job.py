@@ -42,7 +42,7 @@ from selfpose.world.config import WorldConfig
 RUN_FILE = "run.json"
 BASE_STAGES = ("catalog", "synthetic", "heldout")
 ROUND_STAGES = ("collect", "finetune", "evaluate")
-EXPERIMENTS = ("table1", "gap", "poses", "grasping", "example", "labels")
+EXPERIMENTS = ("table1", "gap", "poses", "grasping", "example", "gallery", "labels")
 
 
 @dataclass(frozen=True)
@@ -204,6 +204,7 @@ class MainJob:
             ("poses", "the pose figure: ADD / ADD-S AUC against real data and particles", self._poses),
             ("grasping", f"Table II: grasping, {s.grasp_scenes} scene(s) of {s.grasp_objects} objects, before and after", self._grasping),
             ("example", "the example figure", self._example),
+            ("gallery", "held-out frames with estimated poses, before and after", self._gallery),
             ("labels", "the self-made labels against the truth", self._labels),
             ("report", "the report", self._report),
         ]
@@ -383,10 +384,20 @@ class MainJob:
 
         example_figure(self.out, self.perception(f"{self.profile.name}-synthetic"), self.perception(self.round_set_name(self.settings.rounds)), self.heldout_root)
 
+    def _gallery(self) -> None:
+        from dataclasses import replace as with_
+
+        from selfpose.estimation.initialization import InitSettings
+        from selfpose.evaluate.experiments import pose_gallery
+
+        settings = with_(InitSettings(), filter=with_(InitSettings().filter, use_depth=True))
+        pose_gallery(self.out, self.perception(f"{self.profile.name}-synthetic"), self.perception(self.round_set_name(self.settings.rounds)),
+                     self.heldout_root, settings, cache_dir=self.cache_dir)
+
     def _labels(self) -> None:
         from selfpose.evaluate.labels import labels_section
 
-        write_section(self.out, labels_section([self.round_root(r) for r in range(1, self.settings.rounds + 1)], self.catalog, self.state.stages))
+        write_section(self.out, labels_section([self.round_root(r) for r in range(1, self.settings.rounds + 1)], self.catalog, self.state.stages, self.out))
 
     def _report(self) -> None:
         from selfpose.evaluate.report import write_report
