@@ -32,13 +32,18 @@ from pathlib import Path
 import numpy as np
 from bench_estimation import score, summarise_variant, world_frames
 
+from selfpose.data.synthetic import SyntheticScenes
 from selfpose.estimation.initialization import InitSettings, PoseInitializer
 from selfpose.estimation.posecnn import PoseCNNEstimator, PoseCNNSettings
+from selfpose.evaluate.pose_error import rotation_error
 from selfpose.objects.catalog import Catalog
+from selfpose.perception.roi import camera_rotation
+from selfpose.perception.rotation_head import mask_box, predict_rotations
 from selfpose.train.perception import load_perception
 from selfpose.train.profiles import get_profile
 from selfpose.train.rotation_head import profile_rotation_head, rotation_head_checkpoint
 
+HELD_OUT_SEED = 90_001  # synthetic scenes neither network trained on (they saw the profile's seed)
 #: stages that make an estimate before refinement, per method (the evaluation is every method's)
 ESTIMATE_STAGES = {"posecnn": ("segmentation", "regression"), "rbpf": ("segmentation", "filter")}
 
@@ -53,6 +58,23 @@ def object_times(rows: list[dict], family: str) -> dict:
             "evaluation_median_s": float(np.median(ev))}
 
 
+def synthetic_rotation_errors(head, perception, synthetic, scenes: int, seed: int, min_pixels: int, renderer) -> dict[str, list[float]]:
+    """Symmetry-aware rotation errors (degrees) of the head on held-out synthetic scenes, boxes from the true masks, per object."""
+    models = [perception.models[c] for c in perception.classes]
+    stream = SyntheticScenes(models, synthetic, seed=seed, renderer=renderer)
+    out: dict[str, list[float]] = {c: [] for c in perception.classes}
+    for i in range(scenes):
+        s = stream.sample(i, visibility=False)
+        for k, o in enumerate(s.objects):
+            mask = s.instances == k + 1
+            if mask.sum() < min_pixels:
+                continue
+            R_roi = predict_rotations(head, perception.segmentation, s.rgb, s.depth, mask_box(mask)[None], np.array([o.label]), perception.image_size)[0]
+            R = camera_rotation(s.K, *o.center, R_roi)
+            out[o.name].append(float(np.degrees(rotation_error(R, o.T_cam_obj[:3, :3], models[o.label - 1]))))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="quick")
@@ -60,6 +82,7 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=100)
     ap.add_argument("--seed", type=int, default=70_000)
     ap.add_argument("--no-rbpf", action="store_true", help="PoseCNN only")
+    ap.add_argument("--synthetic", type=int, default=100, help="held-out synthetic scenes to score the head on (true boxes)")
     ap.add_argument("--json", type=Path, default=Path("out/bench_posecnn.json"))
     args = ap.parse_args()
 
@@ -79,6 +102,11 @@ def main() -> None:
     head = profile_rotation_head(profile, perception, renderer=renderer)
     head_s = time.perf_counter() - t0
     print(f"rotation head: {'trained in' if trained else 'loaded in'} {head_s:.0f} s ({profile.rotation_head_training.steps} steps)")
+
+    held_out = synthetic_rotation_errors(head, perception, profile.segmentation.synthetic, args.synthetic, HELD_OUT_SEED,
+                                         profile.rotation_head_training.min_pixels, renderer)
+    print("head on held-out synthetic scenes (true boxes), median rotation error (symmetry-aware): "
+          + ", ".join(f"{c} {np.median(e):.1f}° ({len(e)})" for c, e in held_out.items() if e))
 
     base = InitSettings()
     methods = {"posecnn": PoseCNNEstimator(perception, head, PoseCNNSettings(refinement=True, refine=base.refine, gate=base.gate), renderer=renderer)}
@@ -106,7 +134,8 @@ def main() -> None:
     rot = {label: float(np.median([r["filter" if "SDF" not in label else "refined"]["rotation_deg"] for r in rows["posecnn"]])) for label in ("PoseCNN", "PoseCNN + SDF")}
     result = {"profile": profile.name, "objects": names, "frames": args.frames, "machine": machine,
               "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "head_training_s": head_s if trained else None,
-              "head_settings": profile.rotation_head_training.__dict__, "methods": table, "posecnn_rotation_median_deg": rot}
+              "head_settings": profile.rotation_head_training.__dict__, "methods": table, "posecnn_rotation_median_deg": rot,
+              "held_out_synthetic_rotation_median_deg": {c: float(np.median(e)) if e else None for c, e in held_out.items()}}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({**result, "rows": rows}, indent=1, default=float))
 
