@@ -17,6 +17,7 @@ import pytest
 
 from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import ObjectPose
+from selfpose.evaluate import grasping as G
 from selfpose.evaluate.grasping import TABLE_COLUMNS, GraspingResult, GraspingSettings, Trial, TruthEstimator, bin_of, cell_with_bin, grasping_section, grasping_trials, in_bin
 from selfpose.evaluate.results import read_section, write_section
 from selfpose.geometry import make_transform
@@ -29,27 +30,28 @@ OBJECTS = ("foam_brick", "potted_meat_can")
 
 def tiny(**kw) -> GraspingSettings:
     world = noiseless(cell_with_bin()).with_resolution(160, 120)
-    return GraspingSettings(scenes=1, objects_per_scene=2, objects=OBJECTS, world=world, init_budget_s=2.0, obstacle_budget_s=0.5, **kw)
+    return GraspingSettings(scenes=1, objects_per_scene=2, objects=OBJECTS, world=world, init_budget_s=2.0, **kw)
 
 
 class HopelessEstimator(TruthEstimator):
-    """Initialization that never finds a pose, taking a little time per call, as a filter run would."""
+    """Initialization that never finds a pose, taking 0.1 s per object and call, as a filter run would (and saying so in its times)."""
 
     def initialize(self, frame, names, budget_s):
         self.calls.append(tuple(names))
-        time.sleep(min(0.2, budget_s))
-        return {n: ObjectPose(n, None, Verdict.failed("not found"), attempts=1) for n in names}
+        time.sleep(0.1 * len(names))
+        return {n: ObjectPose(n, None, Verdict.failed("not found"), attempts=1, times={"filter": 0.1}) for n in names}
 
 
 class FirstOutOfReachEstimator(TruthEstimator):
-    """The first initialization puts its object 1.5 m further along the camera's axis (out of the arm's reach); then the truth."""
+    """The first initialization puts the scene's first target 1.5 m further along the camera's axis (out of the arm's reach); then the truth."""
 
     def initialize(self, frame, names, budget_s):
         poses = super().initialize(frame, names, budget_s)
+        first = G.scene_objects(OBJECTS, 2, 0, 0)[0]
         if len(self.calls) == 1:
-            T = poses[names[0]].T_cam_obj.copy()
+            T = poses[first].T_cam_obj.copy()
             T[2, 3] += 1.5
-            poses[names[0]].T_cam_obj = T
+            poses[first].T_cam_obj = T
         return poses
 
 
@@ -94,8 +96,8 @@ def test_trials_clear_a_scene_into_the_bin_and_the_world_agrees(cache):
         assert 0 <= t.init_s < 1.0 and math.isfinite(t.grasp_s) and t.grasp_s > 1.0  # the motions take robot seconds
         assert t.detail["robot_s"] > 0 and t.detail["returned"]
     first, second = result.trials
-    # the first trial initializes the target alone, then its neighbour as an obstacle; the second re-evaluates what is left
-    assert seen["e"].calls == [(first.object,), (second.object,)]
+    # the first trial initializes both objects in one call; the second re-evaluates what is left and needs no call
+    assert [sorted(c) for c in seen["e"].calls] == [sorted(OBJECTS)]
     assert seen["e"].reevaluated == [(), (second.object,)]
     assert first.reinitialized == sorted(OBJECTS) and second.reevaluated == [second.object] and second.reinitialized == []
     assert result.success_rate == 1.0
@@ -120,7 +122,8 @@ def test_an_initializer_that_never_succeeds_times_out_within_the_budget(cache):
     result = grasping_trials(None, Catalog(cache), settings, estimator=estimator, cache_dir=cache, label="hopeless")
     (trial,) = result.trials
     assert (trial.success, trial.reason) == (False, "init timeout")
-    assert 0.6 <= trial.init_s < 0.6 + 0.5  # the budget, overrun by at most a call and a fresh look
+    assert 0.6 <= trial.init_s < 0.6 + 0.5  # the budget (its own 0.1 s per call), overrun by at most a call and a fresh look
+    assert trial.obstacles_s == pytest.approx(trial.init_calls * 0.1, rel=0.25)  # the neighbour's share of the calls (and their overhead)
     assert trial.init_calls >= 2 and math.isnan(trial.grasp_s)  # tried again on fresh frames; never grasped
     assert time.perf_counter() - t0 < 30
     section = grasping_section([result])
@@ -158,4 +161,4 @@ def test_an_object_no_grasp_could_start_on_is_tried_again_after_the_others(cache
     assert first.detail["deferred"]["reason"] == "no IK" and "deferred" not in second.detail
     # its unreachable pose was kept, failed the re-evaluation before the other's grasp and was initialized again as an obstacle
     assert first.object in second.reevaluated and first.object in second.reinitialized and first.init_calls == 1
-    assert seen["e"].calls[0] == (first.object,)
+    assert seen["e"].calls[1] == (first.object,)  # initialized again as the other's neighbour

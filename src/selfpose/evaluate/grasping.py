@@ -10,12 +10,14 @@ Protocol (:func:`grasping_trials`), as the paper runs it on the real robot:
   the arm moved) is tried again once the others are gone, its trial's times
   summed over both tries. Before each grasp the camera takes
   the standard view (about 0.5 m, 55°) and every object still on the table that
-  has a pose is re-evaluated there (the gate, after SDF refinement). The target
-  is initialized again if it has no pose or failed, until it passes or its
-  initialization budget (45 s of wall clock, as the paper allows) is spent:
-  then the trial fails with ``"init timeout"``. Other objects that failed are
-  then initialized again (a smaller budget), since they are the obstacles the
-  planner must avoid; an obstacle keeps its last verified pose otherwise;
+  has a pose is re-evaluated there (the gate, after SDF refinement). Every
+  object without a pose or whose pose failed is initialized again, all in one
+  call (posed together, one explains another's occlusion), and again on a
+  fresh frame while the target has not passed and its initialization budget
+  (45 s of wall clock spent on it, as the paper allows) lasts; else the trial
+  fails with ``"init timeout"``. The neighbours are the obstacles the planner
+  must avoid: one that failed keeps its last verified pose, one never verified
+  is left out;
 - grasp-and-place with the bin as the place goal
   (:func:`~selfpose.interaction.grasp_place.grasp_and_place` with a
   :class:`~selfpose.interaction.grasp_place.Bin` made from the cell's
@@ -32,8 +34,10 @@ Protocol (:func:`grasping_trials`), as the paper runs it on the real robot:
   binned by another's trial is taken out with it and gets no trial of its own.
 
 Times per trial: ``init_s`` is wall clock from the capture of the trial's frame
-until the target's pose passed (re-evaluation of every object included);
-``obstacles_s`` the re-initialization of failed neighbours; ``grasp_s`` the
+until the target's pose passed: the re-evaluation of every object, then the
+target's own share of the initialization calls (the initializer times each
+object's stages) and the fresh frames taken for it; the budget is on this
+time, judged after the call in progress ends; ``obstacles_s`` the neighbours' share of those calls; ``grasp_s`` the
 grasp's computing time (IK, collision checks, planning: wall clock) plus the
 robot's motion time on the simulated clock (simulation runs at its own speed,
 so wall clock of the motions would measure this machine, not the robot).
@@ -95,9 +99,8 @@ class GraspingSettings:
         scenes: clutter scenes.
         objects_per_scene: objects put out per scene (one trial each).
         trials: stop after this many trials (None: every object of every scene).
-        init_budget_s: wall clock one object's initialization may take before the trial fails, seconds.
-        obstacle_budget_s: wall clock to re-initialize each failed neighbour (an obstacle), seconds (measured: with
-            15 s, a neighbour that kept failing cost 25 s of every trial; most pass within a run or two, 3-5 s).
+        init_budget_s: seconds of wall clock the target's initialization may take before the trial fails (its own
+            share of the initialization calls: the initializer times each object's stages).
         init_attempts: filter runs per initialization call, at most (the budget usually ends it first).
         objects: the pool scenes are drawn from (None: the networks' objects).
         seed: scenes, layouts, the world and the grasps' random choices.
@@ -114,7 +117,6 @@ class GraspingSettings:
     objects_per_scene: int = 5
     trials: int | None = None
     init_budget_s: float = 45.0
-    obstacle_budget_s: float = 5.0  # one or two filter runs here; a neighbour never verified is left out of the planner's scene
     init_attempts: int = 100
     objects: tuple[str, ...] | None = None
     seed: int = 0
@@ -213,8 +215,9 @@ class Trial:
         scene: scene index; object: the target's catalog name.
         success: the object ended in the bin (the world's judgement).
         reason: ``"ok"``, ``"init timeout"``, ``"dropped"``, ``"robot refused"`` or the grasp's reason.
-        init_s: wall seconds until the target's pose passed the gate (or the budget ran out).
-        obstacles_s: wall seconds re-initializing failed neighbours.
+        init_s: wall seconds until the target's pose passed the gate (or its budget ran out), its neighbours' share
+            of the initialization calls left out.
+        obstacles_s: wall seconds of those calls spent on the neighbours initialized with the target.
         grasp_s: grasp computing (wall) plus motion (robot clock) seconds; NaN when no grasp was tried.
         reevaluated: objects whose known pose was re-evaluated before this grasp.
         reinitialized: objects initialized again before this grasp (no pose, or their pose failed).
@@ -323,26 +326,31 @@ class TrialRunner:
         failed = self._remember(self.estimator.reevaluate(frame, {n: T_cam_base @ self.known[n] for n in reevaluated}), frame.T_base_cam)
         pending = [n for n in on_table if n not in self.known or n in failed]
         attempt = PickAttempt(False, 0.0, 0.0, 0, reevaluated, sorted(pending))
-        while target in pending:
-            left = s.init_budget_s - (time.perf_counter() - t0)
-            if left <= 0:
-                break
+        # every object that failed is initialized again, in one call: posed together, one explains another's occlusion
+        # (the target alone, its neighbours unposed, timed out 6 times in 30 trials); the target's budget counts its own seconds
+        spent = time.perf_counter() - t0  # the re-evaluation counts: it is how the target's pose was checked
+        while target in pending and spent < s.init_budget_s:
             attempt.init_calls += 1
-            if not self._remember(self.estimator.initialize(frame, [target], left), frame.T_base_cam):
-                pending.remove(target)
-            elif time.perf_counter() - t0 < s.init_budget_s:
-                frame = self.look()  # it gave up before the budget ran out: a fresh frame for the next try
-        attempt.init_s = time.perf_counter() - t0
-        attempt.initialized = target not in pending and attempt.init_s <= s.init_budget_s
+            t1 = time.perf_counter()
+            poses = self.estimator.initialize(frame, pending, s.init_budget_s - spent)
+            wall = time.perf_counter() - t1
+            own = poses[target].total_time or wall / len(pending)  # an estimator that reports no times: its share of the call
+            spent += own
+            attempt.obstacles_s += wall - own
+            pending = self._remember(poses, frame.T_base_cam)
+            if target in pending and spent < s.init_budget_s:
+                t1 = time.perf_counter()
+                frame = self.look()  # it gave up before its budget ran out: a fresh frame for the next try
+                spent += time.perf_counter() - t1
+        attempt.init_s = spent
+        attempt.initialized = target not in pending and spent <= s.init_budget_s
         if not attempt.initialized:
             self.known.pop(target, None)
             return attempt
-        # the neighbours the planner must avoid: initialized again where their pose failed
-        others = [n for n in pending if n != target]
-        if others:
+        if pending:  # the target passed its re-evaluation, some neighbours did not
             t1 = time.perf_counter()
-            self._remember(self.estimator.initialize(frame, others, s.obstacle_budget_s), frame.T_base_cam)
-            attempt.obstacles_s = time.perf_counter() - t1
+            self._remember(self.estimator.initialize(frame, pending, s.init_budget_s), frame.T_base_cam)
+            attempt.obstacles_s += time.perf_counter() - t1
         obstacles = [EstimatedObject(n, self.models[n], T) for n, T in self.known.items() if n != target]
         grasp_settings = dataclasses.replace(s.grasp, view_joints=tuple(self.view().joints))
         t_robot = self.clock()
@@ -512,7 +520,7 @@ def _merged(first: Trial, final: Trial) -> Trial:
 
 def _settings_record(s: GraspingSettings) -> dict[str, Any]:
     return {"scenes": s.scenes, "objects_per_scene": s.objects_per_scene, "trials": s.trials, "init_budget_s": s.init_budget_s,
-            "obstacle_budget_s": s.obstacle_budget_s, "seed": s.seed, "objects": list(s.objects) if s.objects else None,
+"seed": s.seed, "objects": list(s.objects) if s.objects else None,
             "bin": dataclasses.asdict(s.world.bin), "drop_clearance_m": s.drop_clearance_m}
 
 
