@@ -119,9 +119,9 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     images = heldout_images(heldout)
     assert len(images) == 2
     names = object_names(heldout)
-    for scene, image_id in images:  # each scene holds its own objects only, once each
-        labelled = [names[label["obj_id"]] for label in read_scene_gt(scene)[image_id]]
-        assert sorted(labelled) == ["cracker_box", "foam_brick"]
+    labelled = [[names[label["obj_id"]] for label in read_scene_gt(scene)[image_id]] for scene, image_id in images]
+    # each scene holds its own objects only, once each (an object out of view has no label)
+    assert all(len(set(ls)) == len(ls) and set(ls) <= {"cracker_box", "foam_brick"} for ls in labelled) and any(len(ls) == 2 for ls in labelled)
 
     t1 = table1(run, sets, heldout)
     (f1,) = t1.tables
