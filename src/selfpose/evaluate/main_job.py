@@ -64,8 +64,10 @@ class RunSettings:
 def run_settings(profile: str) -> RunSettings:
     """``quick``: every stage, shortened to fit 45 min on 2 cores; ``paper``: the paper's sizes."""
     if profile == "quick":
-        return RunSettings(rounds=1, scenes_per_round=8, shares=(0.5, 1.0), heldout=HeldoutSettings(scenes=4, views_per_scene=4),
-                           pose_images=8, particle_counts=(25, 50, 100), grasp_scenes=1, grasp_objects=5)
+        # Shortened to fit 45 min (docs/selfsupervision.md): one round of 7 scenes, Table I at synthetic and +100% only,
+        # the pose figure on 8 held-out images and at 25 and 100 particles, one grasping scene.
+        return RunSettings(rounds=1, scenes_per_round=7, shares=(1.0,), heldout=HeldoutSettings(scenes=4, views_per_scene=4),
+                           pose_images=8, particle_counts=(25, 100), grasp_scenes=1, grasp_objects=5)
     return RunSettings(rounds=3, scenes_per_round=60, heldout=HeldoutSettings(scenes=30, objects_per_scene=5, views_per_scene=8))
 
 
@@ -291,8 +293,6 @@ class MainJob:
         finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress)
 
     def _evaluate_round(self, r: int) -> None:
-        from selfpose.estimation.initialization import InitSettings
-        from selfpose.evaluate.experiments import pose_scores
         from selfpose.evaluate.heldout import score_segmentation
 
         rows_path = self.out / "rounds.json"
@@ -300,7 +300,7 @@ class MainJob:
         for label, name in ([("0", f"{self.profile.name}-synthetic")] if "0" not in rounds else []) + [(str(r), self.round_set_name(r))]:
             p = self.perception(name)
             seg = score_segmentation(p, self.heldout_root)
-            _, rgbd = pose_scores(p, self.heldout_root, InitSettings(), cache_dir=self.cache_dir, limit=self.settings.pose_images, rgb=False)
+            rgbd = self.scores(name, rgbd=True)
             rounds[label] = {"models": name, "f1": seg.mean_f1(), "add_s_auc": rgbd.mean_auc("add_s_m"), "add_auc": rgbd.mean_auc("add_m"),
                              "images": len(self.train_scenes(1.0, rounds=int(label))) if label != "0" else 0}
             self.say(f"    {name}: F1 {rounds[label]['f1']:.3f}, ADD-S AUC {rounds[label]['add_s_auc']:.3f} (RGB-D + SDF)")
@@ -316,6 +316,21 @@ class MainJob:
                                                                         for m, key in (("F1", "f1"), ("ADD-S AUC", "add_s_auc"))], y_range=(0.0, 1.0))],
             figures=rounds,
         ))
+
+    def scores(self, name: str, rgbd: bool, particles: int | None = None):
+        """Pose scores of a set on the held-out images (one filter), kept under ``<out>/scores/`` for the stages after."""
+        from selfpose.estimation.initialization import InitSettings
+        from selfpose.evaluate.heldout import PoseRecord, PoseScores, score_poses
+
+        base = InitSettings()
+        n = particles or base.filter.particles
+        path = self.out / "scores" / f"{name}-{'rgbd' if rgbd else 'rgb'}-{n}.json"
+        if path.is_file():
+            return PoseScores([PoseRecord(**r) for r in json.loads(path.read_text())])
+        settings = replace(base, filter=replace(base.filter, use_depth=rgbd, particles=n), refinement=True)
+        scores = score_poses(self.perception(name), self.heldout_root, settings, cache_dir=self.cache_dir, limit=self.settings.pose_images)
+        atomic_write_bytes(path, json.dumps([asdict(r) for r in scores.records]).encode())
+        return scores
 
     def _share_sets(self) -> dict[float, str]:
         out = {0.0: f"{self.profile.name}-synthetic"}
@@ -352,21 +367,21 @@ class MainJob:
 
     def _poses(self) -> None:
         from selfpose.estimation.initialization import InitSettings
-        from selfpose.evaluate.experiments import pose_figure, pose_scores
+        from selfpose.evaluate.experiments import pose_figure, split_label
 
-        limit = self.settings.pose_images
         by_share = {}
-        for label, p in self._labelled_sets().items():
-            by_share[label] = pose_scores(p, self.heldout_root, InitSettings(), cache_dir=self.cache_dir, limit=limit)
+        for share, name in self._share_sets().items():
+            label = split_label(share)
+            by_share[label] = (self.scores(name, rgbd=False), self.scores(name, rgbd=True))
             self.say(f"    {label}: ADD-S AUC RGB {by_share[label][0].mean_auc():.3f}, RGB-D {by_share[label][1].mean_auc():.3f} (with SDF)")
-        last = list(by_share)[-1]
+        last_label, last = split_label(max(self._share_sets())), self._share_sets()[max(self._share_sets())]
         default = InitSettings().filter.particles
-        by_particles = {default: by_share[last]}
+        by_particles = {default: by_share[last_label]}
         for n in self.settings.particle_counts:
             if n != default:
-                by_particles[n] = pose_scores(self._labelled_sets()[last], self.heldout_root, InitSettings(), particles=n, cache_dir=self.cache_dir, limit=limit)
+                by_particles[n] = (self.scores(last, rgbd=False, particles=n), self.scores(last, rgbd=True, particles=n))
                 self.say(f"    {n} particles: ADD-S AUC RGB {by_particles[n][0].mean_auc():.3f}, RGB-D {by_particles[n][1].mean_auc():.3f}")
-        pose_figure(self.out, by_share, dict(sorted(by_particles.items())), particles_label=f"{last} networks")
+        pose_figure(self.out, by_share, dict(sorted(by_particles.items())), particles_label=f"{last_label} networks")
 
     def _grasping(self) -> None:
         from selfpose.evaluate.grasping import GraspingSettings, grasping_section, grasping_trials

@@ -31,7 +31,7 @@ class SegmentationTraining:
 
 @dataclass(frozen=True)
 class AutoencoderTraining:
-    steps: int = 1500  # 2,000 before, as for the segmentation network
+    steps: int = 1200  # 2,000 before, as for the segmentation network
     batch_size: int = 32
     lr: float = 1e-3
     net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32, decoder_width=16)
