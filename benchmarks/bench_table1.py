@@ -36,7 +36,7 @@ def main() -> None:
     job.settings = replace(settings, shares=tuple(sorted(set(args.shares))))  # this script's shares; run.json keeps the run's
     t0 = time.perf_counter()
     job._splits()
-    section = table1(args.run, job._labelled_sets(), job.heldout_root, say=print)
+    section = table1(args.run, job.labelled_sets(), job.heldout_root, say=print)
     print(f"\n{section.tables[0].title} ({time.perf_counter() - t0:.0f} s)")
     table = section.tables[0]
     print(" | ".join(table.columns))

@@ -348,7 +348,8 @@ class MainJob:
             if 0 < share < 1:
                 finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress)
 
-    def _labelled_sets(self) -> dict[str, object]:
+    def labelled_sets(self) -> dict[str, object]:
+        """The loaded networks of Table I's columns, by column label (synthetic, +p% real)."""
         from selfpose.evaluate.experiments import split_label
 
         return {split_label(share): self.perception(name) for share, name in self._share_sets().items()}
@@ -356,7 +357,7 @@ class MainJob:
     def _table1(self) -> None:
         from selfpose.evaluate.experiments import table1
 
-        table1(self.out, self._labelled_sets(), self.heldout_root, say=self.say)
+        table1(self.out, self.labelled_sets(), self.heldout_root, say=self.say)
 
     def _gap(self) -> None:
         from selfpose.evaluate.experiments import sim_to_real_gap
