@@ -144,12 +144,7 @@ class PoseInitializer:
         stands in where the segmentation finds nothing of the object. ``settings``
         overrides the initializer's attempts and time budget for this call (a tracker's smaller budget).
         """
-        rgb, depth, K = _check_frame(rgb, depth, K)
-        names = list(names)
-        for n in names:
-            self.perception.label(n)  # ValueError for an unknown object
-        if len(set(names)) != len(names):
-            raise ValueError(f"each object can be named once, got {names}")
+        rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
         results = {n: ObjectPose(n, None, Verdict.failed("not estimated")) for n in names}
         if not names:
@@ -321,6 +316,17 @@ class PoseInitializer:
         if name not in self._interiors:
             self._interiors[name] = interior_points(self.sdf(name), 1000)
         return self._interiors[name]
+
+
+def check_request(perception: PerceptionModels, rgb, depth, K, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """A pose request checked: the frame as arrays (ValueError for a malformed one) and ``names`` known to ``perception``, each once."""
+    rgb, depth, K = _check_frame(rgb, depth, K)
+    names = list(names)
+    for n in names:
+        perception.label(n)  # ValueError for an unknown object
+    if len(set(names)) != len(names):
+        raise ValueError(f"each object can be named once, got {names}")
+    return rgb, depth, K, names
 
 
 def _check_frame(rgb, depth, K):

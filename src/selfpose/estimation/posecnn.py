@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfpose.estimation.evaluation import GateSettings, Verdict
-from selfpose.estimation.initialization import InitSettings, ObjectPose, PoseInitializer, _check_frame
+from selfpose.estimation.initialization import InitSettings, ObjectPose, PoseInitializer, check_request
 from selfpose.estimation.refine import RefineSettings
 from selfpose.perception.hough import Detection
 from selfpose.perception.models import PerceptionModels
@@ -79,12 +79,7 @@ class PoseCNNEstimator:
         Raises ValueError (one line) for an object these networks do not know or a
         malformed frame; an object without a detection ends as a failed verdict.
         """
-        rgb, depth, K = _check_frame(rgb, depth, K)
-        names = list(names)
-        for n in names:
-            self.perception.label(n)  # ValueError for an unknown object
-        if len(set(names)) != len(names):
-            raise ValueError(f"each object can be named once, got {names}")
+        rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
         results = {n: ObjectPose(n, None, Verdict.failed("not detected"), method=METHOD, times=dict.fromkeys(STAGES, 0.0)) for n in names}
         if not names:
