@@ -15,7 +15,10 @@ Each method runs once per frame: its result before refinement and after it are
 two columns. Time per object: segmentation + the estimate (+ refinement); the
 gate's evaluation, which every method runs, apart.
 
-Usage: python benchmarks/bench_posecnn.py [--profile quick] [--frames 10] [--particles 100] [--json out/bench_posecnn.json]
+Usage: python benchmarks/bench_posecnn.py [--profile quick] [--models NAME] [--cache DIR] [--frames 10] [--particles 100] [--json out/bench_posecnn.json]
+
+With a fine-tuned set (--models quick-r1) every network is the fine-tuned one, the head included
+(fine-tuned from its parent's on the set's collected scenes when the set has none yet).
 """
 
 from __future__ import annotations
@@ -39,9 +42,9 @@ from selfpose.evaluate.pose_error import rotation_error
 from selfpose.objects.catalog import Catalog
 from selfpose.perception.roi import camera_rotation
 from selfpose.perception.rotation_head import mask_box, predict_rotations
-from selfpose.train.perception import load_perception
+from selfpose.train.perception import load_set, resolve_set
 from selfpose.train.profiles import get_profile
-from selfpose.train.rotation_head import profile_rotation_head, rotation_head_checkpoint
+from selfpose.train.rotation_head import load_set_rotation_head, set_rotation_head
 
 HELD_OUT_SEED = 90_001  # synthetic scenes neither network trained on (they saw the profile's seed)
 #: stages that make an estimate before refinement, per method (the evaluation is every method's)
@@ -83,6 +86,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=70_000)
     ap.add_argument("--no-rbpf", action="store_true", help="PoseCNN only")
     ap.add_argument("--synthetic", type=int, default=100, help="held-out synthetic scenes to score the head on (true boxes)")
+    ap.add_argument("--models", default=None, help="model set (default: the profile's newest); its head is made first if it has none")
+    ap.add_argument("--cache", type=Path, default=None, help="cache directory (default: selfpose's)")
     ap.add_argument("--json", type=Path, default=Path("out/bench_posecnn.json"))
     args = ap.parse_args()
 
@@ -93,15 +98,17 @@ def main() -> None:
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
     print(f"machine: {machine}")
     profile = get_profile(args.profile)
-    catalog = Catalog()
+    catalog = Catalog(args.cache)
     renderer = Renderer()
-    perception = load_perception(profile, catalog, renderer=renderer)
+    model_set = resolve_set(profile, args.models, catalog, args.cache)
+    perception = load_set(model_set, catalog, cache_dir=args.cache, renderer=renderer)
     names = list(perception.classes)
     t0 = time.perf_counter()
-    trained = not rotation_head_checkpoint(profile, perception).is_file()
-    head = profile_rotation_head(profile, perception, renderer=renderer)
+    trained = not model_set.rotation_head
+    model_set = set_rotation_head(model_set, profile, perception.models, cache_dir=args.cache, renderer=renderer)
+    head = load_set_rotation_head(model_set, perception)
     head_s = time.perf_counter() - t0
-    print(f"rotation head: {'trained in' if trained else 'loaded in'} {head_s:.0f} s ({profile.rotation_head_training.steps} steps)")
+    print(f"model set {model_set.name}; rotation head: {'made in' if trained else 'loaded in'} {head_s:.0f} s ({model_set.steps.get('rotation head')} steps)")
 
     held_out = synthetic_rotation_errors(head, perception, profile.segmentation.synthetic, args.synthetic, HELD_OUT_SEED,
                                          profile.rotation_head_training.min_pixels, renderer)
@@ -109,11 +116,11 @@ def main() -> None:
           + ", ".join(f"{c} {np.median(e):.1f}° ({len(e)})" for c, e in held_out.items() if e))
 
     base = InitSettings()
-    methods = {"posecnn": PoseCNNEstimator(perception, head, PoseCNNSettings(refinement=True, refine=base.refine, gate=base.gate), renderer=renderer)}
+    methods = {"posecnn": PoseCNNEstimator(perception, head, PoseCNNSettings(refinement=True, refine=base.refine, gate=base.gate), renderer=renderer, cache_dir=args.cache)}
     if not args.no_rbpf:
         for depth in (False, True):
             s = replace(base, filter=replace(base.filter, particles=args.particles, use_depth=depth), max_attempts=1)
-            methods[f"rbpf-{'rgbd' if depth else 'rgb'}-{args.particles}"] = PoseInitializer(perception, s, renderer=renderer)
+            methods[f"rbpf-{'rgbd' if depth else 'rgb'}-{args.particles}"] = PoseInitializer(perception, s, renderer=renderer, cache_dir=args.cache)
     rows: dict[str, list[dict]] = {m: [] for m in methods}
     t_start = time.perf_counter()
     for k, (frame, truth) in enumerate(world_frames(names, args.frames, args.seed, catalog)):
@@ -132,7 +139,7 @@ def main() -> None:
         table[f"{label} + SDF"] = {**summarise_variant(r, "refined", names), "time_median_s": times["refined_median_s"], "time_p90_s": times["refined_p90_s"]}
         table[label]["evaluation_median_s"] = table[f"{label} + SDF"]["evaluation_median_s"] = times["evaluation_median_s"]
     rot = {label: float(np.median([r["filter" if "SDF" not in label else "refined"]["rotation_deg"] for r in rows["posecnn"]])) for label in ("PoseCNN", "PoseCNN + SDF")}
-    result = {"profile": profile.name, "objects": names, "frames": args.frames, "machine": machine,
+    result = {"profile": profile.name, "models": model_set.name, "objects": names, "frames": args.frames, "machine": machine,
               "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "head_training_s": head_s if trained else None,
               "head_settings": profile.rotation_head_training.__dict__, "methods": table, "posecnn_rotation_median_deg": rot,
               "held_out_synthetic_rotation_median_deg": {c: float(np.median(e)) if e else None for c, e in held_out.items()}}

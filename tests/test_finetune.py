@@ -159,3 +159,38 @@ def test_autoencoder_finetuning_lowers_the_reconstruction_error_of_real_rois(roo
     tuned, used = finetune_autoencoder(aes["cracker_box"], models["cracker_box"], AE, replace(FT, autoencoder_steps=40), scenes,
                                        out_dir=tmp_path / "ae", progress=False, renderer=renderer)
     assert used == 4 and error(tuned) < error(aes["cracker_box"])
+
+
+def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_beside_the_new_segmentation(root, models, parents, renderer, tmp_path, monkeypatch):
+    from selfpose.perception.codebook import weights_hash
+    from selfpose.perception.rotation_head import load_rotation_head
+    from selfpose.train.profiles import RotationHeadTraining
+    from selfpose.train.rotation_head import set_rotation_head
+
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    seg, aes = parents
+    head_cfg = RotationHeadTraining(steps=3, batch_size=2, levels=2, pool=3, conv=8, hidden=16, min_pixels=10, checkpoint_every=100, finetune_steps=4)
+    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT, rotation_head_training=head_cfg)
+    parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
+    scenes = dataset_scenes(root)
+    child = finetune_perception(parent, profile, models, scenes, "tiny-r1", progress=False, renderer=renderer)
+    assert child.rotation_head is None  # its parent had none
+
+    # asked for the child's head: the parent's is trained on synthetic images first, then fine-tuned beside the child's segmentation
+    child = set_rotation_head(child, profile, models, progress=False, renderer=renderer)
+    parent = get_set("tiny-synthetic")
+    assert parent.rotation_head and get_set("tiny-r1").rotation_head == child.rotation_head
+    child_seg, _ = load_segmentation(child.segmentation)
+    parent_seg, _ = load_segmentation(parent.segmentation)
+    parent_head, _ = load_rotation_head(parent.rotation_head, parent_seg, list(NAMES))
+    head, meta = load_rotation_head(child.rotation_head, child_seg, list(NAMES))
+    assert meta["segmentation_weights"] == weights_hash(child_seg) != weights_hash(parent_seg)
+    assert meta["provenance"]["parent"] == weights_hash(parent_head) and meta["provenance"]["data"]["hash"] == scenes_hash(scenes)
+    assert child.steps["rotation head"] == head_cfg.finetune_steps and parent.steps["rotation head"] == head_cfg.steps
+    assert set_rotation_head(child, profile, models, progress=False, renderer=renderer) == child  # made once
+
+    # a parent with a head passes it on: fine-tuning makes the child's head with the other networks
+    again = finetune_perception(parent, profile, models, scenes, "tiny-r1b", progress=False, renderer=renderer)
+    assert again.rotation_head == child.rotation_head and again.segmentation == child.segmentation
+    with pytest.raises(Exception, match="belongs to the tiny profile"):
+        set_rotation_head(child, replace(profile, name="other"), models, progress=False, renderer=renderer)

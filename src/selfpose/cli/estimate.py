@@ -57,7 +57,7 @@ def estimate(
         put_out, distractors = _world_objects(prof, catalog, objects, name, seed)
         with _renderer() as renderer:
             perception = _load_perception(prof, catalog, cache, renderer, models)
-            head = _load_rotation_head(method, prof, perception, cache, renderer)
+            head = _load_rotation_head(method, prof, perception, catalog, cache, renderer, models)
             _estimate_in_world(out, prof.name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache, head=head)
         return
 
@@ -65,7 +65,7 @@ def estimate(
     rgb, depth, K, info = _read_source(frame, bop, image)
     with _renderer() as renderer:
         perception = _load_perception(prof, catalog, cache, renderer, models)
-        head = _load_rotation_head(method, prof, perception, cache, renderer)
+        head = _load_rotation_head(method, prof, perception, catalog, cache, renderer, models)
         estimate_and_report(out, prof.name, perception, rgb, depth, K, names, settings, source=info, renderer=renderer, cache=cache, head=head)
 
 
@@ -197,18 +197,23 @@ def _load_perception(prof, catalog, cache, renderer, models: str | None = None):
         raise UserError(f"{e}; train the {prof.name} profile again: `selfpose train perception --profile {prof.name}`") from e
 
 
-def _load_rotation_head(method: str, prof, perception, cache, renderer):
-    """PoseCNN's rotation head beside ``perception`` (None for the particle filter), trained first if it is not cached."""
+def _load_rotation_head(method: str, prof, perception, catalog, cache, renderer, models: str | None):
+    """PoseCNN's rotation head of the ``--models`` set (None for the particle filter), made first if the set has none."""
     if method != "posecnn":
         return None
     from selfpose.perception.checkpoint import CheckpointError
-    from selfpose.train.rotation_head import profile_rotation_head, rotation_head_checkpoint
+    from selfpose.train.perception import resolve_set
+    from selfpose.train.registry import RegistryError
+    from selfpose.train.rotation_head import load_set_rotation_head, set_rotation_head
 
-    if not rotation_head_checkpoint(prof, perception, cache).is_file():
-        typer.echo(f"training PoseCNN's rotation head for the {prof.name} profile's networks (once; it is cached)")
     try:
-        return profile_rotation_head(prof, perception, cache_dir=cache, renderer=renderer)
-    except CheckpointError as e:
+        model_set = resolve_set(prof, models, catalog, cache)
+        if not model_set.rotation_head:
+            how = "trained on synthetic images" if model_set.parent is None else "fine-tuned from its parent's on the set's collected scenes"
+            typer.echo(f"PoseCNN's rotation head for model set {model_set.name}: {how} (once; it is cached)")
+        model_set = set_rotation_head(model_set, prof, perception.models, cache_dir=cache, renderer=renderer)
+        return load_set_rotation_head(model_set, perception)
+    except (CheckpointError, RegistryError) as e:
         raise UserError(str(e)) from e
 
 

@@ -72,6 +72,7 @@ class RotationHeadConfig:
     pool: int = 7  # RoI align output side (bins)
     conv: int = 64  # channels of two 3×3 convolutions on the pooled features (0: none)
     hidden: int = 256  # width of the MLP's two hidden layers
+    norm: bool = True  # batch normalization after each convolution
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "feature_channels", tuple(int(c) for c in self.feature_channels))
@@ -108,6 +109,12 @@ def roi_align(features: torch.Tensor, boxes: torch.Tensor, image_index: torch.Te
     return F.avg_pool2d(sampled, samples)
 
 
+def _conv(cin: int, cout: int, norm: bool) -> list[nn.Module]:
+    if norm:
+        return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+    return [nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True)]
+
+
 class RotationHead(nn.Module):
     """RoI-aligned decoder features → (conv) → MLP → one unit quaternion (x, y, z, w) per class.
 
@@ -122,11 +129,7 @@ class RotationHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         c = sum(cfg.feature_channels)
-        self.conv = (
-            nn.Sequential(nn.Conv2d(c, cfg.conv, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(cfg.conv, cfg.conv, 3, padding=1), nn.ReLU(inplace=True))
-            if cfg.conv
-            else nn.Identity()
-        )
+        self.conv = nn.Sequential(*_conv(c, cfg.conv, cfg.norm), *_conv(cfg.conv, cfg.conv, cfg.norm)) if cfg.conv else nn.Identity()
         flat = (cfg.conv or c) * cfg.pool * cfg.pool
         self.mlp = nn.Sequential(
             nn.Flatten(),

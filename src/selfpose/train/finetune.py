@@ -236,7 +236,10 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
 def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
                         settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
                         renderer=None) -> ModelSet:
-    """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``."""
+    """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``.
+
+    PoseCNN's rotation head is fine-tuned too where ``parent`` has one, beside the new segmentation network.
+    """
     if not scenes:
         raise ValueError("no collected scenes to fine-tune on")
     settings = settings or profile.finetune
@@ -249,10 +252,15 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
         aes[obj], pairs[obj] = finetune_autoencoder(Path(path), models[obj], profile.autoencoder, settings, scenes, seed=seed,
                                                     cache_dir=cache_dir, progress=progress, renderer=renderer)
     images = len(image_refs(scenes))
-    return register(ModelSet(
+    entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
         codebook_step_deg=parent.codebook_step_deg, parent=parent.name,
         data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
         settings={"finetune": asdict(settings), "seed": seed},
         steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},
     ), cache_dir)
+    if parent.rotation_head:  # PoseCNN's head follows the segmentation network it reads
+        from selfpose.train.rotation_head import set_rotation_head
+
+        entry = set_rotation_head(entry, profile, models, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    return entry

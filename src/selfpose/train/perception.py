@@ -22,7 +22,7 @@ from selfpose.train.autoencoder import autoencoder_meta, train_autoencoder
 from selfpose.train.loop import synthetic_provenance
 from selfpose.train.profiles import Profile
 from selfpose.train.registry import ModelSet, RegistryError, get_set, newest_set, register
-from selfpose.train.rotation_head import train_rotation_head
+from selfpose.train.rotation_head import set_rotation_head
 from selfpose.train.segmentation import segmentation_meta, train_segmentation
 from selfpose.train.store import network_dir
 
@@ -54,10 +54,9 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
         for model in models:
             train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
         perception = load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
+        entry = register_synthetic(profile, catalog, cache_dir)
         if profile.rotation_head:  # PoseCNN's baseline head reads the segmentation network's features; it changes none of them
-            train_rotation_head(perception.segmentation, [perception.models[c] for c in perception.classes], profile.rotation_head_training,
-                                synthetic=profile.segmentation.synthetic, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-        register_synthetic(profile, catalog, cache_dir)
+            set_rotation_head(entry, profile, perception.models, cache_dir=cache_dir, progress=progress, renderer=renderer)
         return perception
     finally:
         if own:

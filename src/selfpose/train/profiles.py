@@ -73,6 +73,7 @@ class RotationHeadTraining:
     pool: int = 7  # RoI align bins per side
     conv: int = 64  # channels of the convolutions on the pooled features (0: none)
     hidden: int = 256  # MLP width
+    norm: bool = True  # batch normalization after the head's convolutions
     box_jitter: float = 0.1  # std of a training box's shift (share of its side) and of its log-scale
     min_pixels: int = 30  # visible pixels (at the network's input size) for an object to be a training RoI
     loss_points: int = 256  # model points of PLoss / ShapeMatch

@@ -2,7 +2,8 @@
 
 A *model set* is what the pipeline runs with: one segmentation checkpoint and
 one auto-encoder checkpoint per object (their codebooks follow from the
-weights). Every set trained or fine-tuned is recorded as one JSON file,
+weights), and, where PoseCNN's baseline was trained for it, a rotation head
+that reads that segmentation network's features. Every set trained or fine-tuned is recorded as one JSON file,
 ``<cache>/registry/<name>.json``, with its parent set, the data it learned from
 (synthetic scenes of a seed, or collected scenes and their content hash), its
 settings and step counts. The checkpoints hold the same provenance
@@ -43,6 +44,7 @@ class ModelSet:
     autoencoders: dict[str, str]
     codebook_step_deg: float
     parent: str | None = None
+    rotation_head: str | None = None  # PoseCNN's head beside this segmentation network (the baseline; optional)
     data: dict[str, Any] = field(default_factory=dict)  # {"kind": "synthetic", "seed"} or {"kind": "collected", "scenes", "hash", "images"}
     settings: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)

@@ -30,8 +30,8 @@ a head never runs on features it was not trained on.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import asdict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -39,12 +39,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from selfpose.data.collected import CollectedScenes, scenes_hash
 from selfpose.data.synthetic import SceneSample, SyntheticConfig, SyntheticScenes
 from selfpose.objects.model import ObjectModel, Symmetry
 from selfpose.objects.symmetry import symmetry_rotations
 from selfpose.perception.checkpoint import load_checkpoint, load_state
 from selfpose.perception.codebook import weights_hash
-from selfpose.perception.models import PerceptionModels
+from selfpose.perception.models import PerceptionModels, load_segmentation
 from selfpose.perception.roi import roi_rotation
 from selfpose.perception.rotation_head import (
     KIND,
@@ -62,6 +63,7 @@ from selfpose.perception.rotation_head import (
 from selfpose.perception.segmentation import SegmentationNet
 from selfpose.train.loop import run_training, synthetic_provenance
 from selfpose.train.profiles import Profile, RotationHeadTraining
+from selfpose.train.registry import ModelSet, RegistryError, get_set, register
 from selfpose.train.store import network_dir
 
 #: the synthetic scenes mixed into fine-tuning are another stream than the parent's training saw
@@ -74,7 +76,7 @@ Draw = Callable[[int], list[tuple[Any, Callable[[], SceneSample]]]]
 
 
 def head_config(segmentation: SegmentationNet, num_classes: int, cfg: RotationHeadTraining) -> RotationHeadConfig:
-    return RotationHeadConfig(num_classes=num_classes, feature_channels=decoder_channels(segmentation, cfg.levels), pool=cfg.pool, conv=cfg.conv, hidden=cfg.hidden)
+    return RotationHeadConfig(num_classes=num_classes, feature_channels=decoder_channels(segmentation, cfg.levels), pool=cfg.pool, conv=cfg.conv, hidden=cfg.hidden, norm=cfg.norm)
 
 
 def rotation_head_meta(models: Sequence[ObjectModel], segmentation: SegmentationNet, cfg: RotationHeadTraining, synthetic: SyntheticConfig, seed: int) -> dict:
@@ -306,33 +308,44 @@ def finetune_rotation_head(
     )
 
 
-def finetune_rotation_head_on_scenes(parent: Path, perception: PerceptionModels, profile: Profile, scenes: Sequence[str | Path], **kwargs) -> Path:
-    """:func:`finetune_rotation_head` on collected BOP ``scenes`` (:class:`~selfpose.data.collected.CollectedScenes`) beside ``perception``'s segmentation."""
-    from selfpose.data.collected import CollectedScenes, scenes_hash
+# -- a model set's head ---------------------------------------------------------------------------
 
-    scenes = [Path(s) for s in scenes]
-    real = CollectedScenes(scenes, perception.classes, perception.image_size)
-    data = {"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": len(real)}
-    models = [perception.models[c] for c in perception.classes]
-    return finetune_rotation_head(parent, perception.segmentation, models, profile.rotation_head_training, real, data,
-                                  synthetic=profile.segmentation.synthetic, seed=profile.seed, **kwargs)
+def set_rotation_head(model_set: ModelSet, profile: Profile, models: Mapping[str, ObjectModel], *, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
+    """``model_set`` with its PoseCNN rotation head, made where it has none yet (then re-registered with it).
+
+    A set trained on synthetic images only gets a head trained from scratch on
+    the profile's synthetic scenes; a fine-tuned set gets its parent's head
+    (made first, the same way, if missing) fine-tuned on the set's collected
+    scenes beside the set's own segmentation network, so that the pose figure's
+    "% real data" axis holds for PoseCNN too. ``models`` maps the set's object
+    names to their models. Each head is cached, so a second call returns at once.
+    """
+    if model_set.profile != profile.name:
+        raise RegistryError(f"model set {model_set.name!r} belongs to the {model_set.profile} profile, not {profile.name}")
+    if model_set.rotation_head and Path(model_set.rotation_head).is_file():
+        return model_set
+    segmentation, meta = load_segmentation(model_set.segmentation)
+    order = [models[c] for c in meta["classes"]]
+    cfg = profile.rotation_head_training
+    common = {"cache_dir": cache_dir, "progress": progress, "renderer": renderer}
+    if model_set.parent is None:
+        path = train_rotation_head(segmentation, order, cfg, synthetic=profile.segmentation.synthetic, seed=profile.seed, **common)
+    else:
+        scenes = [Path(p) for p in model_set.data.get("scenes", [])]
+        if model_set.data.get("kind") != "collected" or not scenes:
+            raise RegistryError(f"model set {model_set.name!r} records no collected scenes to fine-tune its parent's rotation head on")
+        parent = set_rotation_head(get_set(model_set.parent, cache_dir), profile, models, **common)
+        syn = meta["training"]["synthetic"]
+        real = CollectedScenes(scenes, list(meta["classes"]), (int(syn["width"]), int(syn["height"])))
+        data = {"kind": "collected", "scenes": [str(p) for p in scenes], "hash": scenes_hash(scenes), "images": len(real)}
+        path = finetune_rotation_head(Path(parent.rotation_head), segmentation, order, cfg, real, data,
+                                      synthetic=profile.segmentation.synthetic, seed=profile.seed, **common)
+    return register(replace(model_set, rotation_head=str(path), steps={**model_set.steps, "rotation head": cfg.steps if model_set.parent is None else cfg.finetune_steps}), cache_dir)
 
 
-# -- a profile's head ---------------------------------------------------------------------------
-
-def rotation_head_checkpoint(profile: Profile, perception: PerceptionModels, cache_dir=None) -> Path:
-    """Where the profile's head for ``perception``'s segmentation network is (or will be) trained from synthetic data."""
-    models = [perception.models[c] for c in perception.classes]
-    meta = rotation_head_meta(models, perception.segmentation, profile.rotation_head_training, profile.segmentation.synthetic, profile.seed)
-    return network_dir(cache_dir, KIND, meta) / "rotation_head.pt"
-
-
-def profile_rotation_head(profile: Profile, perception: PerceptionModels, *, train: bool = True, cache_dir=None, progress: bool = True, renderer=None) -> RotationHead:
-    """The profile's rotation head beside ``perception`` (trained first where ``train`` and it is not cached); CheckpointError if missing."""
-    path = rotation_head_checkpoint(profile, perception, cache_dir)
-    if train:
-        models = [perception.models[c] for c in perception.classes]
-        train_rotation_head(perception.segmentation, models, profile.rotation_head_training, synthetic=profile.segmentation.synthetic,
-                            seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-    head, _ = load_rotation_head(path, perception.segmentation, perception.classes)
+def load_set_rotation_head(model_set: ModelSet, perception: PerceptionModels) -> RotationHead:
+    """The rotation head of ``model_set`` beside its loaded networks ``perception``; RegistryError if it has none (:func:`set_rotation_head`)."""
+    if not model_set.rotation_head:
+        raise RegistryError(f"model set {model_set.name!r} has no rotation head yet")
+    head, _ = load_rotation_head(model_set.rotation_head, perception.segmentation, perception.classes)
     return head
