@@ -28,20 +28,23 @@ import json
 import os
 import platform
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import torch
 from bench_estimation import score, summarise_variant, world_frames
 
+from selfpose.data.roi_views import RoiViews
 from selfpose.data.synthetic import SyntheticScenes
 from selfpose.estimation.initialization import InitSettings, PoseInitializer
 from selfpose.estimation.posecnn import PoseCNNEstimator, PoseCNNSettings
 from selfpose.evaluate.pose_error import rotation_error
 from selfpose.objects.catalog import Catalog
-from selfpose.perception.roi import camera_rotation
+from selfpose.perception.roi import camera_rotation, roi_tensor
 from selfpose.perception.rotation_head import mask_box, predict_rotations
+from selfpose.rotations_torch import quaternion_to_matrix
 from selfpose.train.perception import load_set, resolve_set
 from selfpose.train.profiles import get_profile
 from selfpose.train.rotation_head import load_set_rotation_head, set_rotation_head
@@ -62,10 +65,24 @@ def object_times(rows: list[dict], family: str) -> dict:
 
 
 def synthetic_rotation_errors(head, perception, synthetic, scenes: int, seed: int, min_pixels: int, renderer) -> dict[str, list[float]]:
-    """Symmetry-aware rotation errors (degrees) of the head on held-out synthetic scenes, boxes from the true masks, per object."""
+    """Symmetry-aware rotation errors (degrees) of the head on held-out synthetic inputs, per object.
+
+    A head on RoIs: ``scenes`` augmented RoIs per object, rendered as its training
+    views are but from another stream (``seed``). A head on decoder maps: the
+    objects of ``scenes`` held-out synthetic scenes, boxes from the true masks.
+    """
     models = [perception.models[c] for c in perception.classes]
-    stream = SyntheticScenes(models, synthetic, seed=seed, renderer=renderer)
     out: dict[str, list[float]] = {c: [] for c in perception.classes}
+    if head.cfg.features == "roi":
+        for label, m in enumerate(models, start=1):
+            views = RoiViews(m, head.cfg.roi_size, head.cfg.render_depth, seed=seed, renderer=renderer)
+            inputs, _, R = views.batch(0, scenes)
+            with torch.no_grad():
+                q = head.forward_rois(roi_tensor(inputs), torch.full((len(inputs),), label))
+            R_est = quaternion_to_matrix(q.double()).numpy()
+            out[m.name] = [float(np.degrees(rotation_error(a, b, m))) for a, b in zip(R_est, R)]
+        return out
+    stream = SyntheticScenes(models, synthetic, seed=seed, renderer=renderer)
     for i in range(scenes):
         s = stream.sample(i, visibility=False)
         for k, o in enumerate(s.objects):
@@ -85,13 +102,11 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=100)
     ap.add_argument("--seed", type=int, default=70_000)
     ap.add_argument("--no-rbpf", action="store_true", help="PoseCNN only")
-    ap.add_argument("--synthetic", type=int, default=100, help="held-out synthetic scenes to score the head on (true boxes)")
+    ap.add_argument("--synthetic", type=int, default=100, help="held-out synthetic inputs to score the head on (RoIs per object, or scenes for a head on decoder maps)")
     ap.add_argument("--models", default=None, help="model set (default: the profile's newest); its head is made first if it has none")
     ap.add_argument("--cache", type=Path, default=None, help="cache directory (default: selfpose's)")
     ap.add_argument("--json", type=Path, default=Path("out/bench_posecnn.json"))
     args = ap.parse_args()
-
-    import torch
 
     from selfpose.render.renderer import Renderer
 
@@ -112,7 +127,7 @@ def main() -> None:
 
     held_out = synthetic_rotation_errors(head, perception, profile.segmentation.synthetic, args.synthetic, HELD_OUT_SEED,
                                          profile.rotation_head_training.min_pixels, renderer)
-    print("head on held-out synthetic scenes (true boxes), median rotation error (symmetry-aware): "
+    print(f"head ({head.cfg.features}) on held-out synthetic inputs, median rotation error (symmetry-aware): "
           + ", ".join(f"{c} {np.median(e):.1f}° ({len(e)})" for c, e in held_out.items() if e))
 
     base = InitSettings()
@@ -141,7 +156,7 @@ def main() -> None:
     rot = {label: float(np.median([r["filter" if "SDF" not in label else "refined"]["rotation_deg"] for r in rows["posecnn"]])) for label in ("PoseCNN", "PoseCNN + SDF")}
     result = {"profile": profile.name, "models": model_set.name, "objects": names, "frames": args.frames, "machine": machine,
               "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "head_training_s": head_s if trained else None,
-              "head_settings": profile.rotation_head_training.__dict__, "methods": table, "posecnn_rotation_median_deg": rot,
+              "head_settings": asdict(profile.rotation_head_training), "methods": table, "posecnn_rotation_median_deg": rot,
               "held_out_synthetic_rotation_median_deg": {c: float(np.median(e)) if e else None for c, e in held_out.items()}}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({**result, "rows": rows}, indent=1, default=float))

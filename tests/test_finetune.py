@@ -161,7 +161,8 @@ def test_autoencoder_finetuning_lowers_the_reconstruction_error_of_real_rois(roo
     assert used == 4 and error(tuned) < error(aes["cracker_box"])
 
 
-def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_beside_the_new_segmentation(root, models, parents, renderer, tmp_path, monkeypatch):
+@pytest.mark.parametrize("features", ["roi", "decoder"])
+def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_beside_the_new_segmentation(features, root, models, parents, renderer, tmp_path, monkeypatch):
     from selfpose.perception.codebook import weights_hash
     from selfpose.perception.rotation_head import load_rotation_head
     from selfpose.train.profiles import RotationHeadTraining
@@ -169,7 +170,8 @@ def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_be
 
     monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
     seg, aes = parents
-    head_cfg = RotationHeadTraining(steps=3, batch_size=2, levels=2, pool=3, conv=8, hidden=16, min_pixels=10, checkpoint_every=100, finetune_steps=4)
+    head_cfg = RotationHeadTraining(features=features, steps=3, batch_size=2, levels=2, pool=3, conv=8, hidden=16, min_pixels=10, checkpoint_every=100,
+                                    finetune_steps=4, roi_size=32, trunk=(8, 16, 16), rois_per_class=2)
     profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT, rotation_head_training=head_cfg)
     parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
     scenes = dataset_scenes(root)
@@ -184,7 +186,10 @@ def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_be
     parent_seg, _ = load_segmentation(parent.segmentation)
     parent_head, _ = load_rotation_head(parent.rotation_head, parent_seg, list(NAMES))
     head, meta = load_rotation_head(child.rotation_head, child_seg, list(NAMES))
-    assert meta["segmentation_weights"] == weights_hash(child_seg) != weights_hash(parent_seg)
+    if features == "decoder":  # it reads the child's segmentation network's maps
+        assert meta["segmentation_weights"] == weights_hash(child_seg) != weights_hash(parent_seg)
+    else:
+        assert "segmentation_weights" not in meta and meta["net"]["features"] == "roi"
     assert meta["provenance"]["parent"] == weights_hash(parent_head) and meta["provenance"]["data"]["hash"] == scenes_hash(scenes)
     assert child.steps["rotation head"] == head_cfg.finetune_steps and parent.steps["rotation head"] == head_cfg.steps
     assert set_rotation_head(child, profile, models, progress=False, renderer=renderer) == child  # made once

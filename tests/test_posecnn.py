@@ -127,7 +127,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-def test_the_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp_path, renderer, one_thread):
+def test_the_decoder_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp_path, renderer, one_thread):
     models = [
         _model(trimesh.creation.box(extents=(0.08, 0.05, 0.12)), Symmetry.NONE, seed=3),
         _model(trimesh.creation.box(extents=(0.1, 0.06, 0.03)).subdivide(), Symmetry.DISCRETE, seed=4),
@@ -138,7 +138,7 @@ def test_the_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp
     scenes = SyntheticScenes(models, TINY_SCENES, seed=5, renderer=renderer)
     samples = [scenes.sample(i, visibility=False) for i in range(8)]
     _calibrate_batch_norm(seg, samples)  # an untrained network's running statistics would shrink its features to ~1e-4
-    cfg = RotationHeadTraining(steps=300, batch_size=8, lr=1e-3, levels=2, pool=5, conv=32, hidden=128, box_jitter=0.0, min_pixels=20, scenes=8, checkpoint_every=400)
+    cfg = RotationHeadTraining(features="decoder", steps=300, batch_size=8, lr=1e-3, levels=2, pool=5, conv=32, hidden=128, box_jitter=0.0, min_pixels=20, scenes=8, checkpoint_every=400)
     path = train_rotation_head(seg, models, cfg, synthetic=TINY_SCENES, seed=5, out_dir=tmp_path, progress=False, renderer=renderer)
     head, meta = load_rotation_head(path, seg, ["box0", "box1"])
     assert meta["provenance"]["parent"] is None
@@ -160,6 +160,46 @@ def test_the_head_overfits_eight_synthetic_images_and_refuses_other_features(tmp
         load_rotation_head(path, other, ["box0", "box1"])
     with pytest.raises(CheckpointError, match="regresses rotations of"):
         load_rotation_head(path, seg, ["box1", "box0"])
+
+
+def test_the_roi_head_overfits_eight_rendered_rois_per_object_and_reads_them_from_a_frame(tmp_path, renderer, one_thread, cache):
+    from selfpose.data.roi_views import RoiViews
+    from selfpose.objects.catalog import Catalog
+    from selfpose.perception.roi import roi_tensor
+    from selfpose.perception.rotation_head import predict_roi_rotations
+    from selfpose.rotations_torch import quaternion_to_matrix
+
+    catalog = Catalog(cache)
+    models = [catalog.get("cracker_box"), catalog.get("foam_brick")]  # no symmetry; a finite group
+    cfg = RotationHeadTraining(features="roi", steps=250, lr=1e-3, roi_size=32, trunk=(16, 32, 32), hidden=64, rois_per_class=8, scenes=1, checkpoint_every=1000)
+    path = train_rotation_head(None, models, cfg, synthetic=TINY_SCENES, seed=3, out_dir=tmp_path, progress=False, renderer=renderer)
+    other = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2))
+    head, meta = load_rotation_head(path, other, [m.name for m in models])  # it reads no decoder maps: any segmentation network
+    assert "segmentation_weights" not in meta and meta["net"]["features"] == "roi"
+
+    errors = []
+    for label, m in enumerate(models, start=1):
+        inputs, _, R = RoiViews(m, cfg.roi_size, cfg.render_depth, seed=3, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=True).batch(0, 8)
+        with torch.no_grad():
+            R_est = quaternion_to_matrix(head.forward_rois(roi_tensor(inputs), torch.full((8,), label)).double()).numpy()
+        errors += [np.degrees(rotation_error(a, b, m)) for a, b in zip(R_est, R)]
+    assert max(errors) < 10.0, np.round(errors, 1)
+
+    # in a frame: the RoI cut at an object's centre and depth is the training view of its RoI rotation, and the head reads that cut
+    K = intrinsics(300.0, 300.0, 159.5, 119.5)
+    views = RoiViews(models[0], cfg.roi_size, cfg.render_depth, seed=3, renderer=renderer)
+    R_roi = random_rotations(np.random.default_rng(1), 1)[0]
+    u, v, z = 230.0, 80.0, 0.55  # off the optical axis: the RoI's rotation differs from the camera's
+    T = make_transform(camera_rotation(K, u, v, R_roi), z * np.linalg.inv(K) @ [u, v, 1.0])
+    frame = renderer.render(K, (320, 240), [(models[0], T)])
+    camera = head.roi_camera(models[0])
+    cut = camera.crop(frame.mask, K, u, v, z, nearest=True) > 0
+    view = renderer.render(views.K, (cfg.roi_size, cfg.roi_size), [(models[0], views.poses(R_roi[None])[0])]).mask > 0
+    assert (cut & view).sum() / (cut | view).sum() > 0.9
+    R_pred = predict_roi_rotations(head, models, frame.rgb, K, [frame.mask > 0], np.array([[u, v, z]]), np.array([1]))[0]
+    with torch.no_grad():
+        q = head.forward_rois(roi_tensor(camera.crop(frame.rgb, K, u, v, z, mask=frame.mask > 0)[None]), torch.tensor([1]))
+    assert np.allclose(R_pred, quaternion_to_matrix(q.double()).numpy()[0], atol=1e-5)
 
 
 # -- fine-tuning on a collected BOP dataset --------------------------------------------------------
@@ -202,7 +242,7 @@ def test_finetuning_the_head_on_collected_images_lowers_its_loss_there_and_recor
     torch.manual_seed(0)
     seg = SegmentationNet(SegmentationNetConfig(num_classes=2, width=8, stages=2, use_depth=True))
     _calibrate_batch_norm(seg, [real.sample(i) for i in range(len(real))])
-    cfg = RotationHeadTraining(steps=5, batch_size=4, levels=2, pool=5, conv=16, hidden=64, min_pixels=10, checkpoint_every=100,
+    cfg = RotationHeadTraining(features="decoder", steps=5, batch_size=4, levels=2, pool=5, conv=16, hidden=64, min_pixels=10, checkpoint_every=100,
                                finetune_steps=80, finetune_lr=2e-3, real_fraction=0.5)
     parent = train_rotation_head(seg, order, cfg, synthetic=TINY_SCENES, out_dir=tmp_path / "parent", progress=False, renderer=renderer)
 
@@ -224,6 +264,38 @@ def test_finetuning_the_head_on_collected_images_lowers_its_loss_there_and_recor
     # the same fine-tuning again is the same file, not trained again
     again = finetune_rotation_head(parent, seg, order, cfg, real, data, synthetic=TINY_SCENES, cache_dir=tmp_path / "cache", progress=False, renderer=renderer)
     assert again == tuned and load_checkpoint(again, "rotation_head").step == cfg.finetune_steps
+
+
+def test_finetuning_the_roi_head_on_collected_labels_lowers_its_loss_on_their_rois(tmp_path, renderer, cache, one_thread):
+    from selfpose.data.bop import dataset_scenes
+    from selfpose.data.collected import scenes_hash
+    from selfpose.data.roi_views import RoiViews
+    from selfpose.objects.catalog import Catalog
+    from selfpose.perception.checkpoint import load_checkpoint
+    from selfpose.train.finetune import real_rois
+    from selfpose.train.rotation_head import ImageRoiBatches, finetune_roi_head, head_loss
+
+    catalog = Catalog(cache)
+    models = {n: catalog.get(n) for n in ("foam_brick", "cracker_box")}
+    order = list(models.values())
+    scenes = dataset_scenes(_collected(tmp_path / "ds", models, renderer))
+    cfg = RotationHeadTraining(features="roi", steps=5, roi_size=32, trunk=(16, 32, 32), hidden=64, rois_per_class=4, checkpoint_every=1000,
+                               finetune_steps=60, finetune_lr=2e-3, real_fraction=0.5)
+    parent = train_rotation_head(None, order, cfg, synthetic=TINY_SCENES, out_dir=tmp_path / "parent", progress=False, renderer=renderer)
+    head, _ = load_rotation_head(parent, None, list(models))
+    real = [real_rois(m, head.roi_camera(m), scenes, RoiViews(m, cfg.roi_size, cfg.render_depth, renderer=renderer), 0.0) for m in order]
+    assert [len(r) for r in real] == [4, 4]  # every label of the 4 images
+    every_real = ImageRoiBatches(order, cfg, [lambda i, r=r: (r.inputs, r.targets, r.rotations) for r in real])(0)
+
+    def loss_on_real(path) -> float:
+        h, _ = load_rotation_head(path, None, list(models))
+        with torch.no_grad():
+            return float(head_loss(h)(every_real)["rotation"])
+
+    tuned = finetune_roi_head(parent, order, cfg, scenes, min_visible=0.0, cache_dir=tmp_path / "cache", progress=False, renderer=renderer)
+    assert loss_on_real(tuned) < 0.5 * loss_on_real(parent)
+    ckpt = load_checkpoint(tuned, "rotation_head")
+    assert ckpt.provenance["data"]["hash"] == scenes_hash(scenes) and ckpt.step == cfg.finetune_steps
 
 
 # -- the command line -------------------------------------------------------------------------------

@@ -5,9 +5,10 @@ For every object the workspace named:
 1. segmentation and centre voting find it (the detection of its class with the
    highest score, as the particle filter's loop takes it);
 2. its translation is the Hough centre (u, v) at the predicted centre depth z,
-   t = z · K⁻¹ (u, v, 1); its rotation the rotation head's estimate in the
-   detection's box (:mod:`selfpose.perception.rotation_head`), turned from the
-   RoI to the camera by the ray through (u, v);
+   t = z · K⁻¹ (u, v, 1); its rotation the rotation head's estimate
+   (:mod:`selfpose.perception.rotation_head`) from the detection's masked RoI
+   of the full-resolution frame at (u, v, z), or, for a head on the decoder's
+   maps, from its box; turned from the RoI to the camera by the ray through (u, v);
 3. optionally (``refinement``), the SDF refinement the particle filter's poses
    get, all estimates rendered together (the analogue of PoseCNN + ICP);
 4. the gate evaluates each pose, so the results carry the same verdicts.
@@ -33,7 +34,7 @@ from selfpose.estimation.refine import RefineSettings
 from selfpose.perception.hough import Detection
 from selfpose.perception.models import PerceptionModels
 from selfpose.perception.roi import pose_from_roi
-from selfpose.perception.rotation_head import RotationHead, detection_box, predict_rotations
+from selfpose.perception.rotation_head import RotationHead, detection_box, predict_roi_rotations, predict_rotations
 
 STAGES = ("segmentation", "regression", "refinement", "evaluation")
 METHOD = "posecnn"
@@ -91,19 +92,26 @@ class PoseCNNEstimator:
             r.times["segmentation"] = (time.perf_counter() - t0) / len(names)
 
         t0 = time.perf_counter()
-        found = [n for n in names if masks[n][0] is not None]
+        depths = {n: _centre_depth(masks[n][0], depth) for n in names if masks[n][0] is not None}
+        for n, z in depths.items():
+            if z is None:
+                results[n].attempts = 1
+                results[n].verdict = Verdict.failed("no centre depth: neither predicted nor measured")
+        found = [n for n, z in depths.items() if z is not None]
         dets = [masks[n][0] for n in found]
-        R_roi = predict_rotations(self.head, self.perception.segmentation, rgb, depth, np.array([detection_box(d.box) for d in dets]).reshape(-1, 4),
-                                  np.array([d.label for d in dets], dtype=np.int64), self.perception.image_size)
+        labels = np.array([d.label for d in dets], dtype=np.int64)
+        if self.head.cfg.features == "roi":
+            uvz = np.array([[*d.center, depths[n]] for n, d in zip(found, dets)]).reshape(-1, 3)
+            models = [self.perception.models[c] for c in self.perception.classes]
+            R_roi = predict_roi_rotations(self.head, models, rgb, K, [masks[n][1] for n in found], uvz, labels)
+        else:
+            R_roi = predict_rotations(self.head, self.perception.segmentation, rgb, depth, np.array([detection_box(d.box) for d in dets]).reshape(-1, 4),
+                                      labels, self.perception.image_size)
         posed = []
         for n, det, R in zip(found, dets, R_roi):
             r = results[n]
             r.attempts = 1
-            z = det.depth if np.isfinite(det.depth) and det.depth > 0 else _observed_depth(depth, det.mask)
-            if z is None:
-                r.verdict = Verdict.failed("no centre depth: neither predicted nor measured")
-                continue
-            r.T_cam_obj = r.T_filter = detection_pose(K, det, z, R)
+            r.T_cam_obj = r.T_filter = detection_pose(K, det, depths[n], R)
             r.filter_score = float(det.score)
             posed.append(n)
         for n in names:
@@ -116,6 +124,11 @@ class PoseCNNEstimator:
             r = results[n]
             say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}")
         return [results[n] for n in names]
+
+
+def _centre_depth(det: Detection, depth: np.ndarray) -> float | None:
+    """The detection's predicted centre depth (m), else the median measured depth over its mask, else None."""
+    return det.depth if np.isfinite(det.depth) and det.depth > 0 else _observed_depth(depth, det.mask)
 
 
 def _observed_depth(depth: np.ndarray, mask: np.ndarray) -> float | None:

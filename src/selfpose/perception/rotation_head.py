@@ -51,10 +51,13 @@ from torch import nn
 from selfpose.objects.model import ObjectModel, Symmetry
 from selfpose.perception.checkpoint import CheckpointError, load_checkpoint, load_state
 from selfpose.perception.codebook import weights_hash
+from selfpose.perception.roi import RoiCamera, roi_tensor
 from selfpose.perception.segmentation import SegmentationNet, network_input
 from selfpose.rotations_torch import quaternion_to_matrix
 
 KIND = "rotation_head"
+FEATURES = ("decoder", "roi")  # what the head reads: the segmentation decoder's maps, or the masked full-resolution RoI
+ROI_MEAN = 0.3  # subtracted from RoI pixels in [0, 1] (masked RoIs are mostly black)
 BOX_MARGIN = 0.1  # the pooled square extends this share of the box's larger side beyond it
 LOSS_POINTS = 256  # model points per object in the losses
 
@@ -63,22 +66,36 @@ LOSS_POINTS = 256  # model points per object in the losses
 class RotationHeadConfig:
     """Architecture settings (stored in checkpoints).
 
-    ``feature_channels`` are the channels of the decoder maps pooled, coarsest
-    first: the finest ``len(feature_channels)`` of the segmentation network's.
+    ``features="decoder"`` (PoseCNN's design): ``feature_channels`` are the
+    channels of the decoder maps pooled, coarsest first, the finest
+    ``len(feature_channels)`` of the segmentation network's. ``features="roi"``:
+    the head's own convolutions (``trunk`` channels, stride 2 each) read the
+    masked full-resolution RoI (``roi_size`` px, cut by the object's
+    :class:`~selfpose.perception.roi.RoiCamera` at ``render_depth``), as the
+    auto-encoders do; see :class:`RotationHead` for why both exist.
     """
 
     num_classes: int
-    feature_channels: tuple[int, ...]
+    feature_channels: tuple[int, ...] = ()
+    features: str = "decoder"  # "decoder" or "roi"
+    roi_size: int = 64
+    render_depth: float = 0.6
+    trunk: tuple[int, ...] = (32, 64, 128, 128)
     pool: int = 7  # RoI align output side (bins)
     conv: int = 64  # channels of two 3×3 convolutions on the pooled features (0: none)
     hidden: int = 256  # width of the MLP's two hidden layers
     norm: bool = True  # batch normalization after each convolution
 
     def __post_init__(self) -> None:
+        if self.features not in FEATURES:
+            raise ValueError(f"features must be one of {', '.join(FEATURES)}, got {self.features!r}")
         object.__setattr__(self, "feature_channels", tuple(int(c) for c in self.feature_channels))
+        object.__setattr__(self, "trunk", tuple(int(c) for c in self.trunk))
+        if self.features == "roi" and self.roi_size % 2 ** len(self.trunk):
+            raise ValueError(f"roi_size {self.roi_size} must be a multiple of 2**{len(self.trunk)} (one halving per trunk layer)")
 
     def to_meta(self) -> dict:
-        return {**asdict(self), "feature_channels": list(self.feature_channels)}
+        return {**asdict(self), "feature_channels": list(self.feature_channels), "trunk": list(self.trunk)}
 
 
 def decoder_channels(net: SegmentationNet, levels: int) -> tuple[int, ...]:
@@ -116,21 +133,42 @@ def _conv(cin: int, cout: int, norm: bool) -> list[nn.Module]:
 
 
 class RotationHead(nn.Module):
-    """RoI-aligned decoder features → (conv) → MLP → one unit quaternion (x, y, z, w) per class.
+    """Features of a detection → (conv) → MLP → one unit quaternion (x, y, z, w) per class; the detected class's is ``R_roi_obj``.
 
-    ``forward(features, boxes, image_index, labels, input_size)`` takes the
-    segmentation network's decoder maps (all of them; the finest the config
-    names are pooled), boxes (R, 4) in edge pixels of the padded input of
-    ``input_size`` (W, H), the image (R,) and class label (R,) (1-based) of each
-    box, and returns (R, 4) unit quaternions of ``R_roi_obj``.
+    Two inputs, by ``cfg.features``:
+
+    - ``"decoder"``, PoseCNN's: ``forward(features, boxes, image_index, labels,
+      input_size)`` pools the segmentation network's decoder maps (all of them;
+      the finest the config names are used) by RoI align in boxes (R, 4) in edge
+      pixels of the padded input of ``input_size`` (W, H).
+    - ``"roi"``: ``forward_rois(rois, labels)`` reads masked RoIs (R, 3, S, S) in
+      [0, 1], cut from the full-resolution frame as the auto-encoders' are.
+
+    Why the second: the segmentation network runs at 160 × 120 in the quick
+    profile, where an object spans 20–60 pixels and its decoder maps carry
+    little of its orientation. A head on them did not learn beyond one rotation
+    per class in 1,200–6,000 steps (frozen maps, a trainable copy of the whole
+    network, quaternion or 6D output, with and without batch norm: measured,
+    docs/posecnn.md), while the same regression from 64-pixel RoIs learned at
+    once. PoseCNN's own rotation branch pools VGG16 maps of the 640 × 480 frame.
     """
 
     def __init__(self, cfg: RotationHeadConfig):
         super().__init__()
         self.cfg = cfg
-        c = sum(cfg.feature_channels)
-        self.conv = nn.Sequential(*_conv(c, cfg.conv, cfg.norm), *_conv(cfg.conv, cfg.conv, cfg.norm)) if cfg.conv else nn.Identity()
-        flat = (cfg.conv or c) * cfg.pool * cfg.pool
+        if cfg.features == "decoder":
+            c = sum(cfg.feature_channels)
+            self.conv = nn.Sequential(*_conv(c, cfg.conv, cfg.norm), *_conv(cfg.conv, cfg.conv, cfg.norm)) if cfg.conv else nn.Identity()
+            flat = (cfg.conv or c) * cfg.pool * cfg.pool
+        else:
+            layers, cin = [], 3
+            for cout in cfg.trunk:
+                layers += [nn.Conv2d(cin, cout, 5, stride=2, padding=2, bias=not cfg.norm)]
+                layers += [nn.BatchNorm2d(cout)] if cfg.norm else []
+                layers += [nn.ReLU(inplace=True)]
+                cin = cout
+            self.conv = nn.Sequential(*layers)
+            flat = cin * (cfg.roi_size // 2 ** len(cfg.trunk)) ** 2
         self.mlp = nn.Sequential(
             nn.Flatten(),
             nn.Linear(flat, cfg.hidden),
@@ -146,14 +184,31 @@ class RotationHead(nn.Module):
             last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0]).repeat(cfg.num_classes))
 
     def forward(self, features: list[torch.Tensor], boxes: torch.Tensor, image_index: torch.Tensor, labels: torch.Tensor, input_size: tuple[int, int]) -> torch.Tensor:
+        if self.cfg.features != "decoder":
+            raise ValueError("this rotation head reads RoIs (features='roi'); call forward_rois")
         levels = features[-len(self.cfg.feature_channels):]
         got = tuple(f.shape[1] for f in levels)
         if got != self.cfg.feature_channels:
             raise ValueError(f"the rotation head pools decoder maps of {self.cfg.feature_channels} channels, got {got}")
         pooled = torch.cat([roi_align(f, boxes, image_index, input_size, self.cfg.pool) for f in levels], dim=1)
-        q = self.mlp(self.conv(pooled)).view(-1, self.cfg.num_classes, 4)
+        return self._quaternions(pooled, labels)
+
+    def forward_rois(self, rois: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """(R, 4) unit quaternions of ``R_roi_obj`` from masked RoIs (R, 3, S, S) in [0, 1] and their classes (R,) (1-based)."""
+        if self.cfg.features != "roi":
+            raise ValueError("this rotation head pools decoder maps (features='decoder'); call it with them")
+        if tuple(rois.shape[1:]) != (3, self.cfg.roi_size, self.cfg.roi_size):
+            raise ValueError(f"the rotation head reads RoIs of 3 × {self.cfg.roi_size} × {self.cfg.roi_size}, got {tuple(rois.shape[1:])}")
+        return self._quaternions(rois - ROI_MEAN, labels)
+
+    def _quaternions(self, x: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        q = self.mlp(self.conv(x)).view(-1, self.cfg.num_classes, 4)
         q = q[torch.arange(len(q), device=q.device), labels - 1]
         return F.normalize(q, dim=-1, eps=1e-8)
+
+    def roi_camera(self, model: ObjectModel) -> RoiCamera:
+        """The camera the ``"roi"`` head's RoIs of ``model`` are cut with."""
+        return RoiCamera.for_object(model.diameter, self.cfg.roi_size, self.cfg.render_depth)
 
 
 # -- boxes and network input --------------------------------------------------------------------
@@ -226,6 +281,20 @@ def predict_rotations(head: RotationHead, net: SegmentationNet, rgb: np.ndarray,
     return quaternion_to_matrix(q.double()).numpy()
 
 
+@torch.no_grad()
+def predict_roi_rotations(head: RotationHead, models: list[ObjectModel], rgb: np.ndarray, K: np.ndarray, masks: list[np.ndarray], uvz: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``R_roi_obj`` (R, 3, 3) from a ``"roi"`` head: RoIs of the full-resolution frame rgb (H, W, 3) at centres ``uvz`` (R, 3) (px, px, m), masked by ``masks`` (R × (H, W) bool).
+
+    ``models[label - 1]`` is the model of class ``label`` (its RoI camera's side follows its diameter).
+    """
+    if not len(masks):
+        return np.zeros((0, 3, 3))
+    head.eval()
+    rois = np.stack([head.roi_camera(models[int(c) - 1]).crop(rgb, K, u, v, z, mask=m) for (u, v, z), m, c in zip(np.asarray(uvz, dtype=np.float64), masks, labels)])
+    q = head.forward_rois(roi_tensor(rois), torch.as_tensor(np.asarray(labels), dtype=torch.int64))
+    return quaternion_to_matrix(q.double()).numpy()
+
+
 # -- losses ---------------------------------------------------------------------------------------
 
 def loss_points(model: ObjectModel, n: int = LOSS_POINTS) -> np.ndarray:
@@ -292,16 +361,17 @@ def loss_kind(model: ObjectModel, symmetric_loss: str) -> int:
 
 # -- checkpoints ----------------------------------------------------------------------------------
 
-def load_rotation_head(path: str | Path, segmentation: SegmentationNet, classes: list[str], expect_meta: dict | None = None) -> tuple[RotationHead, dict]:
+def load_rotation_head(path: str | Path, segmentation: SegmentationNet | None, classes: list[str], expect_meta: dict | None = None) -> tuple[RotationHead, dict]:
     """The trained head in eval mode and its metadata.
 
-    CheckpointError (naming the file) unless it was trained on the features of
-    exactly ``segmentation``'s weights and for ``classes``.
+    CheckpointError (naming the file) unless it regresses ``classes`` and, for a
+    head that pools decoder maps, was trained on exactly ``segmentation``'s.
     """
     ckpt = load_checkpoint(path, KIND, expect_meta=expect_meta)
     if ckpt.meta.get("classes") != list(classes):
         raise CheckpointError(f"checkpoint {path} regresses rotations of {ckpt.meta.get('classes')}, not of {list(classes)}")
-    if ckpt.meta.get("segmentation_weights") != weights_hash(segmentation):
+    reads_decoder = ckpt.meta.get("net", {}).get("features", "decoder") == "decoder"
+    if reads_decoder and ckpt.meta.get("segmentation_weights") != weights_hash(segmentation):
         raise CheckpointError(f"checkpoint {path} was trained on the features of other segmentation weights; train the head again")
     try:
         head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))

@@ -64,25 +64,39 @@ class FinetuneSettings:
 
 @dataclass(frozen=True)
 class RotationHeadTraining:
-    """PoseCNN's rotation regression head (:mod:`selfpose.train.rotation_head`) on the frozen segmentation network."""
+    """PoseCNN's rotation regression head (:mod:`selfpose.train.rotation_head`); the particle filter's networks stay as they are.
 
-    steps: int = 1200
-    batch_size: int = 8  # images per step (all their objects are RoIs)
+    ``features="roi"`` (the default) reads masked full-resolution RoIs and
+    learns from rendered ones; ``"decoder"`` pools the segmentation network's
+    decoder maps (PoseCNN's design), which did not learn rotation at the quick
+    profile's 160 × 120 (docs/posecnn.md).
+    """
+
+    features: str = "roi"
+    steps: int = 4000
     lr: float = 1e-3
-    levels: int = 3  # the finest decoder maps pooled
-    pool: int = 7  # RoI align bins per side
-    conv: int = 64  # channels of the convolutions on the pooled features (0: none)
     hidden: int = 256  # MLP width
     norm: bool = True  # batch normalization after the head's convolutions
-    box_jitter: float = 0.1  # std of a training box's shift (share of its side) and of its log-scale
-    min_pixels: int = 30  # visible pixels (at the network's input size) for an object to be a training RoI
     loss_points: int = 256  # model points of PLoss / ShapeMatch
     symmetric_loss: str = "group"  # discrete symmetry: "group" (min over its rotations of PLoss) or "shape_match" (PoseCNN's)
-    scenes: int = 0  # > 0: cycle through the first this many scenes (tests); 0: the endless stream
     checkpoint_every: int = 250
     finetune_steps: int = 300
     finetune_lr: float = 3e-4
     real_fraction: float = 0.5  # share of each fine-tuning batch from collected images, the rest synthetic
+    # "roi": RoIs cut as the auto-encoders' are
+    roi_size: int = 64
+    render_depth: float = 0.6  # metres: the RoI camera's (as the auto-encoders')
+    trunk: tuple[int, ...] = (32, 64, 128, 128)  # channels of the 5 × 5 stride-2 convolutions
+    rois_per_class: int = 8  # RoIs of every object per step
+    augmentation: RoiAugmentation = RoiAugmentation()
+    # "decoder": pooled decoder maps of synthetic scenes
+    batch_size: int = 8  # images per step (all their objects are RoIs)
+    levels: int = 3  # the finest decoder maps pooled
+    pool: int = 7  # RoI align bins per side
+    conv: int = 64  # channels of the convolutions on the pooled features (0: none)
+    box_jitter: float = 0.1  # std of a training box's shift (share of its side) and of its log-scale
+    min_pixels: int = 30  # visible pixels (at the network's input size) for an object to be a training RoI
+    scenes: int = 0  # > 0: cycle through the first this many scenes ("decoder") or batches ("roi") (tests); 0: the endless stream
 
 
 @dataclass(frozen=True)

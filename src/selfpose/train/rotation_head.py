@@ -39,14 +39,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from selfpose.data.collected import CollectedScenes, scenes_hash
+from selfpose.data.collected import CollectedScenes, image_refs, scenes_hash
+from selfpose.data.roi_views import RoiViews
 from selfpose.data.synthetic import SceneSample, SyntheticConfig, SyntheticScenes
 from selfpose.objects.model import ObjectModel, Symmetry
 from selfpose.objects.symmetry import symmetry_rotations
 from selfpose.perception.checkpoint import load_checkpoint, load_state
 from selfpose.perception.codebook import weights_hash
 from selfpose.perception.models import PerceptionModels, load_segmentation
-from selfpose.perception.roi import roi_rotation
+from selfpose.perception.roi import roi_rotation, roi_tensor
 from selfpose.perception.rotation_head import (
     KIND,
     RotationHead,
@@ -75,21 +76,69 @@ Draw = Callable[[int], list[tuple[Any, Callable[[], SceneSample]]]]
 """Step index → the step's images, each as (cache key or None, a function making it): a kept image is not made again."""
 
 
-def head_config(segmentation: SegmentationNet, num_classes: int, cfg: RotationHeadTraining) -> RotationHeadConfig:
-    return RotationHeadConfig(num_classes=num_classes, feature_channels=decoder_channels(segmentation, cfg.levels), pool=cfg.pool, conv=cfg.conv, hidden=cfg.hidden, norm=cfg.norm)
+def head_config(segmentation: SegmentationNet | None, num_classes: int, cfg: RotationHeadTraining) -> RotationHeadConfig:
+    if cfg.features == "roi":
+        return RotationHeadConfig(num_classes=num_classes, features="roi", roi_size=cfg.roi_size, render_depth=cfg.render_depth, trunk=cfg.trunk,
+                                  hidden=cfg.hidden, norm=cfg.norm)
+    return RotationHeadConfig(num_classes=num_classes, feature_channels=decoder_channels(segmentation, cfg.levels), pool=cfg.pool, conv=cfg.conv,
+                              hidden=cfg.hidden, norm=cfg.norm)
 
 
 def rotation_head_meta(models: Sequence[ObjectModel], segmentation: SegmentationNet, cfg: RotationHeadTraining, synthetic: SyntheticConfig, seed: int) -> dict:
-    """Everything a head trained from scratch depends on (its cache key and checkpoint check)."""
-    return {
+    """Everything a head trained from scratch depends on (its cache key and checkpoint check).
+
+    A ``"roi"`` head learns from rendered RoIs, not from the segmentation network's scenes or features: neither is part of its key.
+    """
+    meta = {
         "classes": [m.name for m in models],
         "model_hashes": [m.content_hash for m in models],
         "net": head_config(segmentation, len(models), cfg).to_meta(),
         "training": {k: v for k, v in asdict(cfg).items() if k not in _NOT_TRAINING},
-        "synthetic": asdict(synthetic),
         "seed": int(seed),
-        "segmentation_weights": weights_hash(segmentation),
     }
+    if cfg.features == "decoder":
+        meta |= {"synthetic": asdict(synthetic), "segmentation_weights": weights_hash(segmentation)}
+    return meta
+
+
+def loss_tables(models: Sequence[ObjectModel], cfg: RotationHeadTraining) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per class: loss points (C, N, 3) m, loss kind (C,) and symmetry rotations (C, G, 3, 3), for indexing by ``label − 1``."""
+    pts = [loss_points(m, cfg.loss_points) for m in models]
+    n = max(len(p) for p in pts)  # one count for all classes, so that RoIs stack: smaller sets repeat cyclically
+    points = torch.from_numpy(np.stack([np.resize(p, (n, 3)) for p in pts])).float()
+    kinds = torch.tensor([loss_kind(m, cfg.symmetric_loss) for m in models])
+    groups = [symmetry_rotations(m) if m.symmetry is Symmetry.DISCRETE else np.eye(3)[None] for m in models]
+    g = max(len(x) for x in groups)  # padded with the identity (a repeated rotation changes no minimum)
+    group = torch.from_numpy(np.stack([np.concatenate([x, np.repeat(np.eye(3)[None], g - len(x), 0)]) for x in groups])).float()
+    return points, kinds, group
+
+
+class ImageRoiBatches:
+    """Training batch of step ``i`` for a ``"roi"`` head: ``per_class`` masked RoIs of every class, a pure function of ``i``.
+
+    ``sources[c]`` is class ``c + 1``'s: a :class:`~selfpose.data.roi_views.RoiViews`
+    (augmented renderings, as the auto-encoders learn from) or a
+    :class:`~selfpose.train.finetune.MixedRoiBatches` (real RoIs of collected
+    labels mixed with them); each gives ``(inputs, targets, R_roi_obj)``.
+    ``cycle`` > 0 repeats the first ``cycle`` batches (tests).
+    """
+
+    def __init__(self, models: Sequence[ObjectModel], cfg: RotationHeadTraining, sources: Sequence[Callable[[int], tuple]], cycle: int = 0):
+        self.points, self.kinds, self.groups = loss_tables(models, cfg)
+        self.sources = list(sources)
+        self.cycle = int(cycle)
+
+    def __call__(self, i: int) -> dict[str, Any]:
+        k = i % self.cycle if self.cycle > 0 else i
+        rois, labels, R = [], [], []
+        for c, source in enumerate(self.sources):
+            inputs, _, rotations = source(k)
+            rois.append(inputs)
+            R.append(rotations)
+            labels += [c + 1] * len(inputs)
+        lab = torch.tensor(labels, dtype=torch.int64)
+        return {"rois": roi_tensor(np.concatenate(rois)), "labels": lab, "R": torch.from_numpy(np.concatenate(R)).float(),
+                "points": self.points[lab - 1], "loss_kind": self.kinds[lab - 1], "group": self.groups[lab - 1]}
 
 
 class RoiBatches:
@@ -109,13 +158,7 @@ class RoiBatches:
         self.cfg = cfg
         self.draw = draw
         self.seed = int(seed)
-        pts = [loss_points(m, cfg.loss_points) for m in self.models]
-        n = max(len(p) for p in pts)  # one count for all classes, so that RoIs stack: smaller sets repeat cyclically
-        self.points = torch.from_numpy(np.stack([np.resize(p, (n, 3)) for p in pts])).float()
-        self.kinds = torch.tensor([loss_kind(m, cfg.symmetric_loss) for m in self.models])
-        groups = [symmetry_rotations(m) if m.symmetry is Symmetry.DISCRETE else np.eye(3)[None] for m in self.models]
-        g = max(len(x) for x in groups)  # padded with the identity (a repeated rotation changes no minimum)
-        self.groups = torch.from_numpy(np.stack([np.concatenate([x, np.repeat(np.eye(3)[None], g - len(x), 0)]) for x in groups])).float()
+        self.points, self.kinds, self.groups = loss_tables(self.models, cfg)
         self.cache: dict[Any, tuple[list[torch.Tensor], tuple[int, int], list[tuple[int, np.ndarray, np.ndarray]]]] = {}
 
     def rois(self, sample: SceneSample) -> list[tuple[int, np.ndarray, np.ndarray]]:
@@ -188,10 +231,25 @@ def head_loss(head: RotationHead) -> Callable[[dict], dict[str, torch.Tensor]]:
     def loss(batch: dict) -> dict[str, torch.Tensor]:
         if not len(batch["labels"]):  # no usable object in the batch: a zero step
             return {"rotation": sum(p.sum() for p in head.parameters()) * 0.0}
-        q = head(batch["features"], batch["boxes"], batch["image_index"], batch["labels"], batch["input_size"])
+        if "rois" in batch:
+            q = head.forward_rois(batch["rois"], batch["labels"])
+        else:
+            q = head(batch["features"], batch["boxes"], batch["image_index"], batch["labels"], batch["input_size"])
         return {"rotation": rotation_loss(q, batch["R"], batch["points"], batch["loss_kind"], batch["group"])}
 
     return loss
+
+
+def roi_views(head: RotationHead, model: ObjectModel, cfg: RotationHeadTraining, seed: int, renderer) -> Callable[[int], tuple]:
+    """Step → ``cfg.rois_per_class`` augmented RoIs of ``model`` (inputs, clean targets, R_roi_obj) through ``head``'s RoI camera."""
+    views = RoiViews(model, cfg.roi_size, cfg.render_depth, seed=seed, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=True)
+    if views.camera != head.roi_camera(model):
+        raise ValueError(f"the training views of {model.name} are cut by another camera than the head's")
+    return partial(_views_batch, views, cfg.rois_per_class)
+
+
+def _views_batch(views: RoiViews, n: int, i: int) -> tuple:
+    return views.batch(i, n)
 
 
 def synthetic_draw(scenes: SyntheticScenes, batch_size: int, count: int = 0) -> Draw:
@@ -234,10 +292,13 @@ def train_rotation_head(
     progress: bool = True,
     renderer=None,
 ) -> Path:
-    """Train (or resume, or reuse) the head of ``models`` (class i + 1 is ``models[i]``) on ``segmentation``'s features; returns the checkpoint.
+    """Train (or resume, or reuse) the head of ``models`` (class i + 1 is ``models[i]``); returns the checkpoint.
 
-    ``synthetic`` and ``seed`` are the scene generator's (the segmentation
-    network's own, so the head learns on the images the features were made for).
+    A ``"decoder"`` head learns on ``segmentation``'s features of the synthetic
+    scenes of ``synthetic`` and ``seed`` (the segmentation network's own, so
+    that it learns on the images the features were made for); a ``"roi"`` head
+    on ``cfg.rois_per_class`` augmented RoIs of every object per step, rendered
+    as the auto-encoders' training views are (:class:`~selfpose.data.roi_views.RoiViews`).
     """
     meta = rotation_head_meta(models, segmentation, cfg, synthetic, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, KIND, meta)
@@ -245,7 +306,9 @@ def train_rotation_head(
     torch.manual_seed(seed)
     head = RotationHead(head_config(segmentation, len(models), cfg))
 
-    def batches(renderer) -> RoiBatches:
+    def batches(renderer):
+        if cfg.features == "roi":
+            return ImageRoiBatches(models, cfg, [roi_views(head, m, cfg, seed, renderer) for m in models], cycle=cfg.scenes)
         scenes = SyntheticScenes(models, synthetic, seed=seed, renderer=renderer)
         return RoiBatches(segmentation, models, cfg, synthetic_draw(scenes, cfg.batch_size, cfg.scenes), seed)
 
@@ -308,6 +371,75 @@ def finetune_rotation_head(
     )
 
 
+def finetune_roi_head(
+    parent: Path,
+    models: Sequence[ObjectModel],
+    cfg: RotationHeadTraining,
+    scenes: Sequence[Path],
+    *,
+    min_visible: float = 0.3,
+    jitter: float = 0.15,
+    seed: int = 0,
+    cache_dir=None,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    renderer=None,
+) -> Path:
+    """Continue the ``"roi"`` head ``parent`` on the RoIs of the collected labels in ``scenes`` mixed with rendered ones; returns the new checkpoint.
+
+    Every label of an object at least ``min_visible`` visible is cut as
+    inference cuts it (:func:`~selfpose.train.finetune.real_rois`, the
+    auto-encoders' real RoIs), ``cfg.real_fraction`` of each class's RoIs per
+    step are real (brightness jittered by ±``jitter``), the rest rendered from
+    another stream than the parent's. A class without a usable label learns from
+    rendered RoIs only.
+    """
+    from selfpose.render.renderer import Renderer
+    from selfpose.train.finetune import MixedRoiBatches, real_rois
+
+    ckpt = load_checkpoint(parent, KIND)
+    if ckpt.meta.get("classes") != [m.name for m in models]:
+        raise ValueError(f"{parent} regresses rotations of {ckpt.meta.get('classes')}, not of {[m.name for m in models]}")
+    head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))
+    if head.cfg.features != "roi":
+        raise ValueError(f"{parent} pools decoder maps; fine-tune it with finetune_rotation_head")
+    load_state(head, ckpt, parent)
+    scenes = [Path(p) for p in scenes]
+    if not scenes:
+        raise ValueError("no collected scenes to fine-tune the rotation head on")
+    parent_hash = weights_hash(head)
+    data = {"kind": "collected", "scenes": [str(p) for p in scenes], "hash": scenes_hash(scenes), "images": len(image_refs(scenes))}
+    settings = {"steps": cfg.finetune_steps, "lr": cfg.finetune_lr, "real_fraction": cfg.real_fraction, "min_visible": min_visible, "jitter": jitter}
+    meta = {**ckpt.meta, "finetune": {"parent": parent_hash, "data": data["hash"], "settings": settings, "seed": int(seed)}}
+    out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{KIND}-finetuned", meta)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "rotation_head.pt"
+    real_counts: dict[str, int] = {}
+
+    def batches(renderer):
+        sources = []
+        for m in models:
+            views = RoiViews(m, cfg.roi_size, cfg.render_depth, seed=seed + SYNTHETIC_SEED_OFFSET, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=True)
+            real = real_rois(m, head.roi_camera(m), scenes, views, min_visible)
+            real_counts[m.name] = len(real)
+            sources.append(MixedRoiBatches(views, real, cfg.rois_per_class, cfg.real_fraction, jitter, seed))
+        return ImageRoiBatches(models, cfg, sources)
+
+    own = renderer is None
+    renderer = renderer or Renderer()
+    try:
+        torch.manual_seed(seed)
+        return run_training(
+            kind=KIND, meta=meta, ckpt_path=ckpt_path, net=head, lr=cfg.finetune_lr, steps=cfg.finetune_steps,
+            checkpoint_every=cfg.checkpoint_every, batches=batches, loss=head_loss(head),
+            title=f"fine-tune rotation head ({data['images']} real images)", progress=progress, renderer=renderer,
+            provenance={"parent": parent_hash, "data": {**data, "real_fraction": cfg.real_fraction, "synthetic_seed": seed + SYNTHETIC_SEED_OFFSET}},
+        )
+    finally:
+        if own:
+            renderer.release()
+
+
 # -- a model set's head ---------------------------------------------------------------------------
 
 def set_rotation_head(model_set: ModelSet, profile: Profile, models: Mapping[str, ObjectModel], *, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
@@ -335,11 +467,15 @@ def set_rotation_head(model_set: ModelSet, profile: Profile, models: Mapping[str
         if model_set.data.get("kind") != "collected" or not scenes:
             raise RegistryError(f"model set {model_set.name!r} records no collected scenes to fine-tune its parent's rotation head on")
         parent = set_rotation_head(get_set(model_set.parent, cache_dir), profile, models, **common)
-        syn = meta["training"]["synthetic"]
-        real = CollectedScenes(scenes, list(meta["classes"]), (int(syn["width"]), int(syn["height"])))
-        data = {"kind": "collected", "scenes": [str(p) for p in scenes], "hash": scenes_hash(scenes), "images": len(real)}
-        path = finetune_rotation_head(Path(parent.rotation_head), segmentation, order, cfg, real, data,
-                                      synthetic=profile.segmentation.synthetic, seed=profile.seed, **common)
+        if load_checkpoint(parent.rotation_head, KIND).meta["net"].get("features", "decoder") == "roi":
+            path = finetune_roi_head(Path(parent.rotation_head), order, cfg, scenes, min_visible=profile.finetune.min_visible,
+                                     jitter=profile.finetune.real_jitter, seed=profile.seed, **common)
+        else:
+            syn = meta["training"]["synthetic"]
+            real = CollectedScenes(scenes, list(meta["classes"]), (int(syn["width"]), int(syn["height"])))
+            data = {"kind": "collected", "scenes": [str(p) for p in scenes], "hash": scenes_hash(scenes), "images": len(real)}
+            path = finetune_rotation_head(Path(parent.rotation_head), segmentation, order, cfg, real, data,
+                                          synthetic=profile.segmentation.synthetic, seed=profile.seed, **common)
     return register(replace(model_set, rotation_head=str(path), steps={**model_set.steps, "rotation head": cfg.steps if model_set.parent is None else cfg.finetune_steps}), cache_dir)
 
 
