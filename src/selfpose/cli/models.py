@@ -38,6 +38,8 @@ def list_models(
         else:
             data = f"synthetic, seed {s.data.get('seed', '?')}"
         steps = f"seg {s.steps.get('segmentation', '?')}, ae {max((v for k, v in s.steps.items() if k.startswith('autoencoder')), default='?')}"
+        if s.rotation_head:
+            steps += f", PoseCNN head {s.steps.get('rotation head', '?')}"
         table.add_row(s.name, s.profile, time.strftime("%Y-%m-%d %H:%M", time.localtime(s.created)), s.parent or "–", data, steps)
     Console().print(table)
 
