@@ -14,7 +14,8 @@ the oracle's truth:
   poses, ADD-S < 2 cm, that were accepted);
 - time per object, median and 90th percentile, by stage.
 
-Usage: python benchmarks/bench_estimation.py [--profile quick] [--frames 40] [--particles 50 100 200 400] [--json out/bench_estimation.json]
+Usage: python benchmarks/bench_estimation.py [--profile quick] [--frames 40] [--particles 50 100 200 400] [--no-sweep]
+       [--min-agreement A] [--cache DIR] [--json out/bench_estimation.json]
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def score(results, truth, perception) -> list[dict]:
         model = perception.models[r.name]
         _, e = match_truth(r.name, r.T_cam_obj, truth.T_cam_obj, truth.names, model)
         _, ef = match_truth(r.name, r.T_filter, truth.T_cam_obj, truth.names, model)
-        rows.append({"name": r.name, "accepted": r.accepted, "reason": r.verdict.reason, "similarity": r.verdict.similarity, "depth_error_m": r.verdict.depth_error_m, "attempts": r.attempts, "times": dict(r.times), "refined": e.to_dict(), "filter": ef.to_dict()})
+        rows.append({"name": r.name, "accepted": r.accepted, "reason": r.verdict.reason, "similarity": r.verdict.similarity, "depth_error_m": r.verdict.depth_error_m, "agreement": r.verdict.agreement, "attempts": r.attempts, "times": dict(r.times), "refined": e.to_dict(), "filter": ef.to_dict()})
     return rows
 
 
@@ -99,6 +100,23 @@ def summarise_loop(rows: list[dict]) -> dict:
     }
 
 
+def agreement_thresholds(rows: list[dict], thresholds=(0.2, 0.3, 0.35, 0.4, 0.5)) -> dict[str, dict]:
+    """What a depth-agreement threshold would have done to the loop's accepted poses: precision (ADD-S < 2 cm) and recall.
+
+    Offline, from the rows: a pose accepted by the gate as run stays accepted
+    when its agreement reaches the threshold. Re-initialization after such a
+    rejection (which could find a better pose) is not simulated.
+    """
+    out = {}
+    good = [r for r in rows if r["refined"]["add_s_m"] < 0.02]
+    for t in thresholds:
+        acc = [r for r in rows if r["accepted"] and not r["agreement"] < t]
+        out[f"{t:g}"] = {"accepted": len(acc) / len(rows) if rows else float("nan"),
+                         "precision_2cm": share_below([r["refined"]["add_s_m"] for r in acc], 0.02),
+                         "recall": (sum(r["accepted"] and not r["agreement"] < t for r in good) / len(good)) if good else float("nan")}
+    return out
+
+
 def _count(items):
     out = {}
     for x in items:
@@ -115,6 +133,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=70_000)
     ap.add_argument("--gate-depth-over", choices=["both", "rendered"], default=None, help="pixels of the gate's depth error (default: the gate's setting)")
     ap.add_argument("--max-depth-error", type=float, default=None, help="the gate's e* in metres (default: its setting)")
+    ap.add_argument("--min-agreement", type=float, default=None, help="the gate's depth agreement threshold (default: its setting)")
+    ap.add_argument("--cache", type=Path, default=None, help="cache directory of the networks (default: selfpose's)")
     ap.add_argument("--json", type=Path, default=Path("out/bench_estimation.json"))
     args = ap.parse_args()
 
@@ -126,15 +146,15 @@ def main() -> None:
     profile = get_profile(args.profile)
     catalog = Catalog()
     renderer = Renderer()
-    perception = load_perception(profile, catalog, renderer=renderer)
+    perception = load_perception(profile, catalog, cache_dir=args.cache, renderer=renderer)
     names = list(perception.classes)
     variants = [] if args.no_sweep else [(d, n) for d in (False, True) for n in args.particles]
     sweep = {f"{'rgbd' if d else 'rgb'}-{n}": [] for d, n in variants}
     loop_rows = []
     base = InitSettings()
-    if args.gate_depth_over or args.max_depth_error:
-        gate = replace(base.gate, **({"depth_error_over": args.gate_depth_over} if args.gate_depth_over else {}), **({"max_depth_error_m": args.max_depth_error} if args.max_depth_error else {}))
-        base = replace(base, gate=gate)
+    changes = {k: v for k, v in (("depth_error_over", args.gate_depth_over), ("max_depth_error_m", args.max_depth_error), ("min_agreement", args.min_agreement)) if v is not None}
+    if changes:
+        base = replace(base, gate=replace(base.gate, **changes))
     inits = {key: PoseInitializer(perception, replace(base, filter=replace(base.filter, particles=n, use_depth=d), max_attempts=1), renderer=renderer) for (d, n), key in zip(variants, sweep)}
     default = PoseInitializer(perception, base, renderer=renderer)
     t_start = time.perf_counter()
@@ -150,6 +170,7 @@ def main() -> None:
     result["sweep"] = {key: {"filter": summarise_variant(rows, "filter", names), "refined": summarise_variant(rows, "refined", names)} for key, rows in sweep.items()}
     result["loop"] = summarise_loop(loop_rows)
     result["loop_per_object"] = {c: summarise_loop([r for r in loop_rows if r["name"] == c]) for c in names}
+    result["agreement_thresholds"] = agreement_thresholds(loop_rows)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({**result, "rows": {"loop": loop_rows, **sweep}}, indent=1, default=float))
 
@@ -162,6 +183,8 @@ def main() -> None:
     L = result["loop"]
     print(f"\ninitialization loop ({base.filter.particles} particles, {'RGB-D' if base.filter.use_depth else 'RGB'} + SDF, ≤{base.max_attempts} attempts, {base.time_budget_s:g} s budget)")
     print(f"  accepted {L['accepted']:.1%}; of them ADD-S < 2 cm {L['accepted_add_s_below_2cm']:.1%}, < 1 cm {L['accepted_add_s_below_1cm']:.1%}; recall {L['recall_good_accepted']:.1%} of {L['good_share']:.1%} good")
+    print("  a depth-agreement threshold on the accepted poses (offline, no re-initialization after it): "
+          + "; ".join(f"≥ {t}: accepted {v['accepted']:.1%}, precision {v['precision_2cm']:.1%}, recall {v['recall']:.1%}" for t, v in result["agreement_thresholds"].items()))
     print(f"  ADD AUC {L['add_auc']:.3f}, ADD-S AUC {L['add_s_auc']:.3f}; attempts per object {L['attempts_mean']:.2f}; failures: {L['failure_reasons']}")
     print(f"  time per object median {L['time_median_s']:.2f} s, p90 {L['time_p90_s']:.2f} s; stages (median / p90): " + ", ".join(f"{s} {L['stage_median_s'][s]:.2f}/{L['stage_p90_s'][s]:.2f}" for s in STAGES))
     for c, s in result["loop_per_object"].items():

@@ -7,6 +7,8 @@ accuracy (that is benchmarks/bench_estimation.py's job).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -144,6 +146,25 @@ def test_the_gate_accepts_the_true_pose_and_rejects_a_turned_and_a_shifted_one(r
     assert not turned.accepted
     shifted = verdict(_pose(T[:3, :3], T[:3, 3] + [0.05, 0, 0]))
     assert not shifted.accepted and shifted.reason
+
+
+def test_the_gate_measures_where_depth_agrees_with_the_estimate_and_can_require_it(renderer, objects):
+    model, net, _, _, camera = objects["cracker_box"]
+    T = TRUE["cracker_box"]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+
+    def verdict(T_est, settings):
+        ren = renderer.render(K, SIZE, [(model, T_est)], CLEAN_LIGHTING)
+        return evaluate_pose(rgb, depth, K, mask, T_est, ren.rgb, ren.depth, ren.mask == 1, net, camera, settings)
+
+    lenient = GateSettings(max_depth_error_m=0.1, min_similarity=0.0)  # only the agreement can decide
+    assert verdict(T, lenient).agreement > 0.9
+    shifted = _pose(T[:3, :3], T[:3, 3] + [0.0, 0.03, 0.0])  # 3 cm down in the image: the silhouettes overlap, the depths mostly do not
+    off = verdict(shifted, lenient)
+    assert off.accepted and off.agreement < 0.3 and off.points >= lenient.min_points  # what the other numbers let through here
+    strict = verdict(shifted, replace(lenient, min_agreement=0.4))
+    assert not strict.accepted and strict.reason.startswith("depth agrees on") and strict.agreement == off.agreement
+    assert verdict(T, replace(lenient, min_agreement=0.4)).accepted
 
 
 def test_smoothing_keeps_distributions_normalised_and_wraps_azimuth():

@@ -50,6 +50,7 @@ class GateSettings:
     margin_m: float = 0.02  # m of Ω_obj (as the refinement)
     clip_m: float = 0.10  # per-pixel depth differences are clipped here before the mean
     depth_error_over: str = "both"  # e over predicted ∩ rendered pixels ("both") or all rendered pixels ("rendered")
+    min_agreement: float = 0.0  # share of the object's visible rendered pixels whose depth agrees within margin_m (0: off)
     max_intersection: float = 0.10  # share of an object's volume deeper than ``intersection_depth_m`` inside another
     intersection_depth_m: float = 0.01
     # shape and depth vouch where colour cannot judge: an object with no segmentation class, seen alone
@@ -60,13 +61,19 @@ class GateSettings:
 
 @dataclass
 class Verdict:
-    """The gate's decision on one pose: accepted or not, s, e (m), points of Ω_obj, and why it failed ("" if accepted)."""
+    """The gate's decision on one pose: accepted or not, s, e (m), points of Ω_obj, why it failed ("" if accepted), and the depth agreement.
+
+    ``agreement`` is |Ω_obj| over the object's visible rendered pixels: the
+    share of the surface the estimate shows where the camera measured that
+    depth (within the margin m).
+    """
 
     accepted: bool
     similarity: float
     depth_error_m: float
     points: int
     reason: str = ""
+    agreement: float = float("nan")
 
     @classmethod
     def failed(cls, reason: str) -> Verdict:
@@ -104,21 +111,24 @@ def evaluate_pose(
     both = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0)
     diff = np.abs(depth - rendered_depth)
     points = int((both & (diff < settings.margin_m)).sum())
+    agreement = points / int(rendered_mask.sum())
     over = both if settings.depth_error_over == "both" else rendered_mask & (depth > 0) & (rendered_depth > 0)
     error = float(np.minimum(diff[over], settings.clip_m).mean()) if over.any() else float("nan")
     observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
     rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
     if not observed.any():
-        return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)")
+        return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)", agreement)
     codes = encode_images(net, np.stack([observed, rendered]))
     s = float(codes[0] @ codes[1])
     if points < settings.min_points:
-        return Verdict(False, s, error, points, f"too few points ({points} < {settings.min_points})")
+        return Verdict(False, s, error, points, f"too few points ({points} < {settings.min_points})", agreement)
     if s < settings.min_similarity:
-        return Verdict(False, s, error, points, f"similarity {s:.2f} < {settings.min_similarity:g}")
+        return Verdict(False, s, error, points, f"similarity {s:.2f} < {settings.min_similarity:g}", agreement)
     if not error <= settings.max_depth_error_m:
-        return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm")
-    return Verdict(True, s, error, points)
+        return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm", agreement)
+    if agreement < settings.min_agreement:
+        return Verdict(False, s, error, points, f"depth agrees on {agreement:.0%} of the object < {settings.min_agreement:.0%}", agreement)
+    return Verdict(True, s, error, points, agreement=agreement)
 
 
 def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.ndarray, settings: GateSettings = GateSettings()) -> Verdict:
@@ -134,16 +144,17 @@ def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.nd
     accepted ("vouched: ..."). A pose that failed for any other reason keeps its verdict.
     """
     v = verdict
-    colour_only = not v.accepted and v.reason.startswith("similarity") and v.depth_error_m <= settings.max_depth_error_m and v.points >= settings.min_points
+    colour_only = (not v.accepted and v.reason.startswith("similarity") and v.depth_error_m <= settings.max_depth_error_m and v.points >= settings.min_points
+                   and not v.agreement < settings.min_agreement)
     if not (v.accepted or colour_only):
         return v
     union = int((rendered_mask | known_pixels).sum())
     iou = float((rendered_mask & known_pixels).sum() / union) if union else 0.0
     if iou < settings.vouch_min_iou:
-        return Verdict(False, v.similarity, v.depth_error_m, v.points, f"silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g} with the pixels on the table")
+        return Verdict(False, v.similarity, v.depth_error_m, v.points, f"silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g} with the pixels on the table", v.agreement)
     if v.accepted:
         return v
-    return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})")
+    return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})", v.agreement)
 
 
 def interior_points(sdf, max_points: int = 2000) -> np.ndarray:

@@ -308,7 +308,7 @@ class PoseInitializer:
                 a_loses = b not in pending or (a in pending and ra.verdict.similarity < rb.verdict.similarity)
                 loser, other = (ra, b) if a_loses else (rb, a)
                 v = loser.verdict
-                loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of a volume inside the other)")
+                loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of a volume inside the other)", v.agreement)
         for n in pending:
             results[n].times["evaluation"] += (time.perf_counter() - t0) / max(len(pending), 1)
 
