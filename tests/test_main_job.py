@@ -165,3 +165,13 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     assert text.count("<table") >= 6 and "Table I" in text and md.is_file()
     raw = json.loads((run / "results" / "poses.json").read_text())
     assert np.isfinite(raw["figures"]["by_share"]["synthetic"]["RGB-D + SDF"]["add_s_auc"])
+
+
+def test_a_short_pose_figure_spreads_its_images_over_the_held_out_scenes():
+    from selfpose.evaluate.heldout import spread
+
+    images = [(scene, i) for scene in range(4) for i in range(4)]
+    picked = spread(images, 8)
+    assert len(picked) == 8 and len(set(picked)) == 8
+    assert {scene for scene, _ in picked} == {0, 1, 2, 3} and picked[0] == (0, 0) and picked[-1] == (3, 3)
+    assert spread(images, None) == images == spread(images, 20) and spread(images, 0) == []

@@ -299,6 +299,7 @@ def pose_record(result, errors=None) -> dict:
         "similarity": _number(v.similarity),
         "depth_error_m": _number(v.depth_error_m),
         "points": int(v.points),
+        "depth_agreement": _number(v.agreement),
         "attempts": int(result.attempts),
         "method": result.method,
         "times_s": {**{k: _number(t) for k, t in result.times.items()}, "total": _number(result.total_time)},

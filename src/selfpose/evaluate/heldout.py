@@ -87,6 +87,16 @@ def heldout_images(root: str | Path) -> list[tuple[Path, int]]:
     return [(scene, image_id) for scene in dataset_scenes(root) for image_id in sorted(read_scene_gt(scene))]
 
 
+def spread(items: Sequence, limit: int | None) -> list:
+    """``limit`` of ``items`` evenly spaced over them, first and last included (all of them when ``limit`` is None or not smaller)."""
+    items = list(items)
+    if limit is None or limit >= len(items):
+        return items
+    if limit <= 0:
+        return []
+    return [items[int(round(k))] for k in np.linspace(0, len(items) - 1, limit)]
+
+
 def truth_labels(scene: Path, image_id: int, labels: list[dict], names: dict[int, str], classes: Sequence[str], shape) -> np.ndarray:
     """(H, W) class map of an image from its visible masks (objects outside ``classes`` count as background)."""
     out = np.zeros(shape, np.int64)
@@ -151,11 +161,14 @@ class PoseScores:
 
 def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_dir=None, limit: int | None = None,
                 progress: Callable[[int, int], None] | None = None) -> PoseScores:
-    """Initialize every labelled object of every held-out image (``settings``: InitSettings) and score it against the truth."""
+    """Initialize every labelled object of every held-out image (``settings``: InitSettings) and score it against the truth.
+
+    ``limit`` images are taken evenly spaced over the held-out scenes (:func:`spread`), so a short figure still sees every scene.
+    """
     from selfpose.estimation.initialization import PoseInitializer
 
     names = object_names(root)
-    images = heldout_images(root)[:limit]
+    images = spread(heldout_images(root), limit)
     scores = PoseScores()
     with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
         for i, (scene, image_id) in enumerate(images):

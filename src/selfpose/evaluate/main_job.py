@@ -54,7 +54,7 @@ class RunSettings:
     frame_step_deg: float = 10.0
     shares: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)  # Table I's columns; 1.0 is the last round's set
     heldout: HeldoutSettings = HeldoutSettings()
-    pose_images: int | None = None  # held-out images the pose figure initializes on (None: all)
+    pose_images: int | None = None  # held-out images the pose figure initializes on, spread over the scenes (None: all)
     particle_counts: tuple[int, ...] = (25, 50, 100, 200)  # the pose figure's particle axis (on the last round's networks)
     grasp_scenes: int = 6
     grasp_objects: int = 5
