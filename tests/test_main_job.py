@@ -143,13 +143,27 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     fast = replace(InitSettings(), max_attempts=1, time_budget_s=5.0, filter=replace(InitSettings().filter, particles=20))
     by_share = {label: pose_scores(p, heldout, fast, renderer=renderer, cache_dir=cache) for label, p in sets.items()}
     by_particles = {20: by_share["+100% real"], 10: pose_scores(sets["+100% real"], heldout, fast, particles=10, renderer=renderer, cache_dir=cache)}
-    poses = pose_figure(run, by_share, by_particles, "tiny")
+    # PoseCNN beside the filter: a (briefly trained) rotation head per set
+    from selfpose.evaluate.experiments import POSECNN_VARIANTS, posecnn_scores
+    from selfpose.perception.rotation_head import load_rotation_head
+    from selfpose.train.profiles import RotationHeadTraining
+    from selfpose.train.rotation_head import train_rotation_head
+
+    head_cfg = RotationHeadTraining(steps=2, roi_size=32, trunk=(8, 16, 16), hidden=16, rois_per_class=2)
+    posecnn = {}
+    for label, p in sets.items():
+        order = [p.models[c] for c in p.classes]
+        path = train_rotation_head(None, order, head_cfg, synthetic=None, out_dir=folder / f"head-{len(posecnn)}", progress=False, renderer=renderer)
+        posecnn[label] = posecnn_scores(p, load_rotation_head(path, None, p.classes)[0], heldout, fast, renderer=renderer, cache_dir=cache)
+    assert all(len(sc.records) == len(by_share[label][0].records) for label, sc in posecnn.items())
+    poses = pose_figure(run, by_share, by_particles, "tiny", posecnn=posecnn)
     add_s, add, per_object, times, particles = poses.tables
     for t in (add_s, add):
-        assert t.columns == ["filter", "synthetic", "+100% real"] and [r[0] for r in t.rows] == [v.label for v in VARIANTS] and _finite_cells(t)
+        assert t.columns == ["filter", "synthetic", "+100% real"] and _finite_cells(t)
+        assert [r[0] for r in t.rows] == [v.label for v in VARIANTS] + [v for v, _, _ in POSECNN_VARIANTS]
         assert all(0.0 <= c <= 1.0 for r in t.rows for c in r[1:])
     assert [r[0] for r in per_object.rows] == ["cracker_box", "foam_brick"]
-    assert times.columns == ["networks", "RGB", "RGB-D"] and _finite_cells(times) and all(c > 0 for r in times.rows for c in r[1:])
+    assert times.columns == ["networks", "RGB", "RGB-D", "PoseCNN"] and _finite_cells(times) and all(c > 0 for r in times.rows for c in r[1:])
     assert particles.columns == ["filter", "10", "20"] and _finite_cells(particles)
     assert len(poses.plots) == 4 and all(len(s.x) == len(s.y) for p in poses.plots for s in p.series)
 

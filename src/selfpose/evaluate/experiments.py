@@ -166,32 +166,54 @@ def pose_scores(perception, heldout: Path, base_settings, *, particles: int | No
     return out[0], out[1]
 
 
+#: PoseCNN's rows of the pose figure (the baseline, where the sets have rotation heads): regressed, and SDF-refined
+POSECNN_VARIANTS = (("PoseCNN", "add_filter_m", "add_s_filter_m"), ("PoseCNN + SDF", "add_m", "add_s_m"))
+
+
+def posecnn_scores(perception, head, heldout: Path, base_settings, *, renderer=None, cache_dir=None, limit: int | None = None) -> PoseScores:
+    """PoseCNN's scores on the held-out images with ``head``: each record's filter fields are the regressed pose, the others the refined one."""
+    from selfpose.estimation.posecnn import PoseCNNEstimator, PoseCNNSettings
+
+    estimator = PoseCNNEstimator(perception, head, PoseCNNSettings(refinement=True, refine=base_settings.refine, gate=base_settings.gate),
+                                 renderer=renderer, cache_dir=cache_dir)
+    return score_poses(perception, heldout, base_settings, renderer=renderer, cache_dir=cache_dir, limit=limit, estimator=estimator)
+
+
 def pose_figure(run_dir: Path, by_share: Mapping[str, tuple[PoseScores, PoseScores]], by_particles: Mapping[int, tuple[PoseScores, PoseScores]],
-                particles_label: str) -> Section:
-    """The pose figure from scores per model set (``by_share``: label → (RGB, RGB-D)) and per particle count of one set."""
+                particles_label: str, posecnn: Mapping[str, PoseScores] | None = None) -> Section:
+    """The pose figure from scores per model set (``by_share``: label → (RGB, RGB-D)) and per particle count of one set.
+
+    ``posecnn`` (label → :func:`posecnn_scores`, every label of ``by_share``)
+    adds PoseCNN's rows beside the filter's on the "% real data" axis.
+    """
     figures: dict = {"by_share": {}, "by_particles": {}, "time_s": {}}
+    rows = [v.label for v in VARIANTS] + ([label for label, _, _ in POSECNN_VARIANTS] if posecnn else [])
     for label, (rgb, rgbd) in by_share.items():
+        scored = dict(variant_scores(rgb, rgbd))
+        if posecnn:
+            scored |= {v: (posecnn[label], a, b) for v, a, b in POSECNN_VARIANTS}
         figures["by_share"][label] = {v: {"add_auc": s.mean_auc(a), "add_s_auc": s.mean_auc(b),
                                           "per_object": {n: {"add_auc": s.auc(a, n), "add_s_auc": s.auc(b, n)} for n in s.objects()}}
-                                      for v, (s, a, b) in variant_scores(rgb, rgbd).items()}
-        figures["time_s"][label] = {"RGB": rgb.mean_time(), "RGB-D": rgbd.mean_time()}
+                                      for v, (s, a, b) in scored.items()}
+        figures["time_s"][label] = {"RGB": rgb.mean_time(), "RGB-D": rgbd.mean_time(), **({"PoseCNN": posecnn[label].mean_time()} if posecnn else {})}
     for n, (rgb, rgbd) in by_particles.items():
         figures["by_particles"][str(n)] = {v: {"add_auc": s.mean_auc(a), "add_s_auc": s.mean_auc(b)} for v, (s, a, b) in variant_scores(rgb, rgbd).items()}
     labels = list(by_share)
     shares = [100 * _share_of(c) for c in labels]
     tables = [
         Table(f"{metric} AUC (mean over objects) against the share of real data", ["filter", *labels],
-              [[v.label, *[figures["by_share"][c][v.label][key] for c in labels]] for v in VARIANTS])
+              [[v, *[figures["by_share"][c][v][key] for c in labels]] for v in rows])
         for metric, key in (("ADD-S", "add_s_auc"), ("ADD", "add_auc"))
     ]
     first, last = labels[0], labels[-1]
     objects = sorted(figures["by_share"][last]["RGB-D + SDF"]["per_object"])
     tables.append(Table(f"Per object, ADD / ADD-S AUC: {first} → {last}", ["object", *[f"{v.label} {first}" for v in VARIANTS[1::2]], *[f"{v.label} {last}" for v in VARIANTS[1::2]]],
                         [[n, *[_pair(figures["by_share"][c][v.label]["per_object"].get(n)) for c in (first, last) for v in VARIANTS[1::2]]] for n in objects]))
-    tables.append(Table("Time per object (s), initialization with refinement", ["networks", "RGB", "RGB-D"],
-                        [[c, figures["time_s"][c]["RGB"], figures["time_s"][c]["RGB-D"]] for c in labels]))
+    methods = ["RGB", "RGB-D", *(["PoseCNN"] if posecnn else [])]
+    tables.append(Table("Time per object (s), initialization with refinement", ["networks", *methods],
+                        [[c, *[figures["time_s"][c][m] for m in methods]] for c in labels]))
     plots = [Plot(f"{metric} AUC against the share of real data", "% of the real training data", f"{metric} AUC",
-                  [Series(v.label, shares, [figures["by_share"][c][v.label][key] for c in labels]) for v in VARIANTS], y_range=(0.0, 1.0))
+                  [Series(v, shares, [figures["by_share"][c][v][key] for c in labels]) for v in rows], y_range=(0.0, 1.0))
              for metric, key in (("ADD-S", "add_s_auc"), ("ADD", "add_auc"))]
     if by_particles:
         counts = sorted(by_particles)

@@ -160,17 +160,20 @@ class PoseScores:
 
 
 def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_dir=None, limit: int | None = None,
-                progress: Callable[[int, int], None] | None = None) -> PoseScores:
+                progress: Callable[[int, int], None] | None = None, estimator=None) -> PoseScores:
     """Initialize every labelled object of every held-out image (``settings``: InitSettings) and score it against the truth.
 
     ``limit`` images are taken evenly spaced over the held-out scenes (:func:`spread`), so a short figure still sees every scene.
+    ``estimator`` (a context manager called as ``(rgb, depth, K, names)``, e.g. a
+    :class:`~selfpose.estimation.posecnn.PoseCNNEstimator`) replaces the particle
+    filter's loop of ``settings``; it is closed at the end.
     """
     from selfpose.estimation.initialization import PoseInitializer
 
     names = object_names(root)
     images = spread(heldout_images(root), limit)
     scores = PoseScores()
-    with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
+    with estimator if estimator is not None else PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
         for i, (scene, image_id) in enumerate(images):
             labels = read_scene_gt(scene)[image_id]
             truth = {names[lab["obj_id"]]: lab["T_cam_obj"] for lab in labels if names.get(lab["obj_id"]) in perception.classes}

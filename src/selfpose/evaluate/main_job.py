@@ -332,6 +332,24 @@ class MainJob:
         atomic_write_bytes(path, json.dumps([asdict(r) for r in scores.records]).encode())
         return scores
 
+    def posecnn_scores(self, name: str):
+        """PoseCNN's scores of a set on the held-out images (its rotation head made first if it has none), kept as :meth:`scores` keeps them."""
+        from selfpose.estimation.initialization import InitSettings
+        from selfpose.evaluate.experiments import posecnn_scores
+        from selfpose.evaluate.heldout import PoseRecord, PoseScores
+        from selfpose.train.registry import get_set
+        from selfpose.train.rotation_head import load_set_rotation_head, set_rotation_head
+
+        path = self.out / "scores" / f"{name}-posecnn.json"
+        if path.is_file():
+            return PoseScores([PoseRecord(**r) for r in json.loads(path.read_text())])
+        perception = self.perception(name)
+        model_set = set_rotation_head(get_set(name, self.cache_dir), self.profile, perception.models, cache_dir=self.cache_dir, progress=self.progress)
+        scores = posecnn_scores(perception, load_set_rotation_head(model_set, perception), self.heldout_root, InitSettings(),
+                                cache_dir=self.cache_dir, limit=self.settings.pose_images)
+        atomic_write_bytes(path, json.dumps([asdict(r) for r in scores.records]).encode())
+        return scores
+
     def _share_sets(self) -> dict[float, str]:
         out = {0.0: f"{self.profile.name}-synthetic"}
         for share in self.settings.shares:
@@ -382,7 +400,12 @@ class MainJob:
             if n != default:
                 by_particles[n] = (self.scores(last, rgbd=False, particles=n), self.scores(last, rgbd=True, particles=n))
                 self.say(f"    {n} particles: ADD-S AUC RGB {by_particles[n][0].mean_auc():.3f}, RGB-D {by_particles[n][1].mean_auc():.3f}")
-        pose_figure(self.out, by_share, dict(sorted(by_particles.items())), particles_label=f"{last_label} networks")
+        posecnn = None
+        if self.profile.rotation_head:  # PoseCNN's baseline beside the filter, on every set
+            posecnn = {split_label(share): self.posecnn_scores(name) for share, name in self._share_sets().items()}
+            for label, sc in posecnn.items():
+                self.say(f"    {label}: PoseCNN ADD-S AUC {sc.mean_auc('add_s_filter_m'):.3f}, + SDF {sc.mean_auc():.3f}")
+        pose_figure(self.out, by_share, dict(sorted(by_particles.items())), particles_label=f"{last_label} networks", posecnn=posecnn)
 
     def _grasping(self) -> None:
         from selfpose.evaluate.grasping import GraspingSettings, grasping_section, grasping_trials

@@ -284,7 +284,7 @@ def train_rotation_head(
     models: Sequence[ObjectModel],
     cfg: RotationHeadTraining,
     *,
-    synthetic: SyntheticConfig,
+    synthetic: SyntheticConfig | None,
     seed: int = 0,
     cache_dir=None,
     out_dir: Path | None = None,
@@ -298,7 +298,8 @@ def train_rotation_head(
     scenes of ``synthetic`` and ``seed`` (the segmentation network's own, so
     that it learns on the images the features were made for); a ``"roi"`` head
     on ``cfg.rois_per_class`` augmented RoIs of every object per step, rendered
-    as the auto-encoders' training views are (:class:`~selfpose.data.roi_views.RoiViews`).
+    as the auto-encoders' training views are (:class:`~selfpose.data.roi_views.RoiViews`;
+    ``segmentation`` and ``synthetic`` are then unused and may be None).
     """
     meta = rotation_head_meta(models, segmentation, cfg, synthetic, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, KIND, meta)
