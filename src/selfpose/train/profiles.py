@@ -108,7 +108,7 @@ class Profile:
     segmentation: SegmentationTraining = field(default_factory=SegmentationTraining)
     autoencoder: AutoencoderTraining = field(default_factory=AutoencoderTraining)
     codebook: CodebookSettings = field(default_factory=CodebookSettings)
-    rotation_head: bool = False  # also train PoseCNN's rotation regression (a baseline; the particle filter does not use it)
+    rotation_head: bool = False  # also train PoseCNN's rotation regression (the baseline; the particle filter does not use it; on in the paper profile)
     rotation_head_training: RotationHeadTraining = field(default_factory=RotationHeadTraining)
     finetune: FinetuneSettings = field(default_factory=FinetuneSettings)
     seed: int = 0
@@ -136,6 +136,8 @@ def paper() -> Profile:
         ),
         autoencoder=AutoencoderTraining(steps=30_000, batch_size=64, net=AutoencoderConfig(roi_size=128, code_dim=128, width=32), checkpoint_every=1000),
         codebook=CodebookSettings(step_deg=5.0),
+        rotation_head=True,  # the paper's pose figure compares with PoseCNN
+        rotation_head_training=RotationHeadTraining(steps=20_000, roi_size=128, trunk=(32, 64, 128, 128, 256), checkpoint_every=1000),
     )
 
 
