@@ -321,6 +321,16 @@ def train_rotation_head(
     )
 
 
+def _parent_head(parent: Path, models: Sequence[ObjectModel]) -> tuple[Any, RotationHead]:
+    """The checkpoint and head of ``parent``; ValueError unless it regresses ``models``' classes."""
+    ckpt = load_checkpoint(parent, KIND)
+    if ckpt.meta.get("classes") != [m.name for m in models]:
+        raise ValueError(f"{parent} regresses rotations of {ckpt.meta.get('classes')}, not of {[m.name for m in models]}")
+    head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))
+    load_state(head, ckpt, parent)
+    return ckpt, head
+
+
 def finetune_rotation_head(
     parent: Path,
     segmentation: SegmentationNet,
@@ -345,11 +355,7 @@ def finetune_rotation_head(
     run beside (the fine-tuned one, if it was fine-tuned too): the head learns
     on its features, whatever features the parent learned on.
     """
-    ckpt = load_checkpoint(parent, KIND)
-    if ckpt.meta.get("classes") != [m.name for m in models]:
-        raise ValueError(f"{parent} regresses rotations of {ckpt.meta.get('classes')}, not of {[m.name for m in models]}")
-    head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))
-    load_state(head, ckpt, parent)
+    ckpt, head = _parent_head(parent, models)
     parent_hash = weights_hash(head)
     settings = {"steps": cfg.finetune_steps, "lr": cfg.finetune_lr, "real_fraction": cfg.real_fraction}
     meta = {**ckpt.meta, "segmentation_weights": weights_hash(segmentation),
@@ -398,13 +404,9 @@ def finetune_roi_head(
     from selfpose.render.renderer import Renderer
     from selfpose.train.finetune import MixedRoiBatches, real_rois
 
-    ckpt = load_checkpoint(parent, KIND)
-    if ckpt.meta.get("classes") != [m.name for m in models]:
-        raise ValueError(f"{parent} regresses rotations of {ckpt.meta.get('classes')}, not of {[m.name for m in models]}")
-    head = RotationHead(RotationHeadConfig(**ckpt.meta["net"]))
+    ckpt, head = _parent_head(parent, models)
     if head.cfg.features != "roi":
         raise ValueError(f"{parent} pools decoder maps; fine-tune it with finetune_rotation_head")
-    load_state(head, ckpt, parent)
     scenes = [Path(p) for p in scenes]
     if not scenes:
         raise ValueError("no collected scenes to fine-tune the rotation head on")
@@ -415,14 +417,12 @@ def finetune_roi_head(
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{KIND}-finetuned", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "rotation_head.pt"
-    real_counts: dict[str, int] = {}
 
     def batches(renderer):
         sources = []
         for m in models:
             views = RoiViews(m, cfg.roi_size, cfg.render_depth, seed=seed + SYNTHETIC_SEED_OFFSET, augmentation=cfg.augmentation, renderer=renderer, reuse_renders=True)
             real = real_rois(m, head.roi_camera(m), scenes, views, min_visible)
-            real_counts[m.name] = len(real)
             sources.append(MixedRoiBatches(views, real, cfg.rois_per_class, cfg.real_fraction, jitter, seed))
         return ImageRoiBatches(models, cfg, sources)
 
