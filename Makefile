@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 PROFILE ?= quick
 
-.PHONY: venv demo test browser bench clean
+.PHONY: venv demo test test-isa browser bench clean
 
 venv: $(STAMP)
 
@@ -26,6 +26,16 @@ demo: $(STAMP)
 test: $(STAMP) browser
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
+	$(MAKE) --no-print-directory test-isa
+
+# The tests that train networks (marked trains_networks) once more on a second CPU code path, so that
+# none passes only on the CPU it was written on: AVX2 where this CPU has more (AVX-512, AMX), else
+# PyTorch's and oneDNN's plainest kernels. Trained weights differ between code paths; the assertions must not.
+test-isa: $(STAMP)
+	@native=$$($(BIN)/python -c "import torch; print(torch.backends.cpu.get_cpu_capability())"); \
+	if [ "$$native" = AVX2 ] || [ "$$native" = DEFAULT ]; then aten=default; onednn=SSE41; else aten=avx2; onednn=AVX2; fi; \
+	echo "tests that train networks, again on the $$aten code path (this CPU: $$native)"; \
+	ATEN_CPU_CAPABILITY=$$aten ONEDNN_MAX_CPU_ISA=$$onednn $(BIN)/python -m pytest -q -m trains_networks
 
 # Headless Chromium for the report's browser test (tests/test_report.py): Debian's
 # packages, installed once as root; never fails, the test says why it skipped.

@@ -28,6 +28,9 @@ from selfpose.rotations import axis_angle, rot_x
 from selfpose.train.autoencoder import train_autoencoder
 from selfpose.train.profiles import AutoencoderTraining
 
+# networks trained in the test: `make test-isa` runs these again on a second CPU code path
+pytestmark = pytest.mark.trains_networks
+
 K = intrinsics(320.0, 320.0, 159.5, 119.5)
 SIZE = (320, 240)
 RENDER_DEPTH = 0.5
@@ -48,7 +51,9 @@ def objects(renderer, tmp_path_factory):
     """name → (model, auto-encoder, codebook, depth codebook, RoI camera) for a textured box and a can."""
     from selfpose.perception.autoencoder import AutoencoderConfig
 
-    cfg = AutoencoderTraining(steps=400, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=16), render_depth=RENDER_DEPTH, checkpoint_every=1000)
+    # float32 on every CPU (the profiles' "auto" takes bfloat16 where the hardware has it: other weights, other modes)
+    cfg = AutoencoderTraining(steps=400, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=16), render_depth=RENDER_DEPTH, checkpoint_every=1000,
+                              precision="fp32")
     catalog = Catalog()
     out = {}
     for name in ("cracker_box", "tomato_soup_can"):
@@ -294,16 +299,14 @@ def test_intersection_share_sees_two_objects_in_one_place():
     assert intersection_share(inner_can, _pose(np.eye(3), [0.036 + 0.034 - 0.03, 0.0, 0.6]), sdf_box, T, 0.01) > 0.1
 
 
-def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perception):
-    """The camera circles a two-object scene; forward kinematics (here: exact) moves the particles, the filter follows."""
-    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+def _two_object_sweep(renderer, perception):
+    """The sweep scene of the tracking tests: a box and a can on the base frame's origin, a camera at ``camera(azimuth°)``, ``frame(T_base_cam)``."""
     from selfpose.geometry import invert, look_at
 
     T_base_obj = {
         "cracker_box": _pose(TRUE["cracker_box"][:3, :3], [0.06, 0.0, 0.0]),
         "tomato_soup_can": _pose(TRUE["tomato_soup_can"][:3, :3], [-0.05, 0.03, 0.0]),
     }
-    names = list(T_base_obj)
 
     def camera(azimuth_deg):
         a = np.radians(azimuth_deg)
@@ -311,10 +314,18 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
         return look_at(eye, np.zeros(3), np.array([0.0, 0.0, 1.0]))
 
     def frame(T_base_cam):
-        items = [(perception.models[n], invert(T_base_cam) @ T_base_obj[n]) for n in names]
+        items = [(perception.models[n], invert(T_base_cam) @ T) for n, T in T_base_obj.items()]
         rgb, depth, masks = _frame(renderer, items)
-        return rgb, depth, dict(zip(names, masks)), {n: T for n, (_, T) in zip(names, items)}
+        return rgb, depth, dict(zip(T_base_obj, masks)), {n: T for n, (_, T) in zip(T_base_obj, items)}
 
+    return list(T_base_obj), camera, frame
+
+
+def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perception):
+    """The camera circles a two-object scene; forward kinematics (here: exact) moves the particles and the verified poses, the filter follows."""
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame = _two_object_sweep(renderer, perception)
     init = _initializer(perception, renderer)
     T0 = camera(0.0)
     rgb, depth, masks, truth = frame(T0)
@@ -337,6 +348,78 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
             assert err < 0.02, f"frame {i}, {n}: ADD-S {err * 1000:.1f} mm"
         assert out.times["filter"] > 0 and out.times["motion"] > 0
     assert saved >= 4  # most frames verified for both objects
+
+
+def test_a_filter_step_that_jumps_away_cannot_throw_away_a_verified_pose(renderer, objects, perception, monkeypatch):
+    """The box's filter is forced 8 cm off and turned 90° on one frame; the carried verified pose wins, the particles follow it.
+
+    The same jump with the carried pose switched off loses the box (the control
+    shows the forced jump does what it should); a track whose filter is gone is
+    found again at its carried pose.
+    """
+    from selfpose.estimation.rbpf import FilterEstimate
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame = _two_object_sweep(renderer, perception)
+    init = _initializer(perception, renderer)
+    rgb, depth, masks, truth = frame(camera(0.0))
+    init.detector = _stub(perception, masks, depth)
+    start = init(rgb, depth, K, names)
+    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+
+    step = PoseRBPF.step
+    jump = _pose(rot_x(np.pi / 2), [0.08, 0.0, 0.0])
+
+    def jumped(self, *args, **kwargs):
+        est = step(self, *args, **kwargs)
+        if self.diameter == perception.models["cracker_box"].diameter:
+            return FilterEstimate(est.T_cam_obj @ jump, est.uvz, est.score, est.spread_px)
+        return est
+
+    def err(n, p, T):
+        return add_s(p.T_cam_obj[:3, :3], p.T_cam_obj[:3, 3], T[:3, :3], T[:3, 3], perception.models[n].vertices)
+
+    rgb, depth, masks, truth = frame(camera(4.0))
+    outs = {}
+    for carry in (True, False):
+        tracker = PoseTracker(init, TrackSettings(particles=60, carry_verified=carry), seed=3)
+        tracker.start(start, K, camera(0.0))
+        init.detector = _stub(perception, masks, depth)
+        with monkeypatch.context() as m:
+            m.setattr(PoseRBPF, "step", jumped)
+            outs[carry] = tracker.update(rgb, depth, K, camera(4.0))
+        if carry:
+            kept = tracker
+    box_lost = outs[False].poses["cracker_box"]
+    assert not box_lost.accepted or err("cracker_box", box_lost, truth["cracker_box"]) > 0.02  # the jump alone loses the box
+    box = outs[True].poses["cracker_box"]
+    assert "cracker_box" in outs[True].carried and box.accepted, box.verdict.reason
+    assert err("cracker_box", box, truth["cracker_box"]) < 0.01
+    # the particles followed the winner: the next, unforced filter estimate is near the truth again
+    kept.tracks["tomato_soup_can"].filter = None  # and a track whose filter is gone comes back at its carried pose
+    rgb, depth, masks, truth = frame(camera(8.0))
+    init.detector = _stub(perception, masks, depth)
+    out = kept.update(rgb, depth, K, camera(8.0))
+    T_filter = out.poses["cracker_box"].T_filter
+    assert np.linalg.norm(T_filter[:3, 3] - truth["cracker_box"][:3, 3]) < 0.02
+    can = out.poses["tomato_soup_can"]
+    assert can.accepted and "tomato_soup_can" in out.carried and kept.tracks["tomato_soup_can"].filter is not None
+    assert err("tomato_soup_can", can, truth["tomato_soup_can"]) < 0.01
+
+
+def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_within_the_margin():
+    from selfpose.estimation.evaluation import Verdict
+    from selfpose.estimation.initialization import ObjectPose
+    from selfpose.estimation.tracking import better_candidate
+
+    def pose(accepted, e):
+        return ObjectPose("x", np.eye(4), Verdict(accepted, 0.9, e, 100, "" if accepted else "failed"))
+
+    assert better_candidate(pose(True, 0.004), carried := pose(False, 0.001)) is not carried  # passed beats failed
+    assert better_candidate(pose(False, 0.001), carried := pose(True, 0.004)) is carried
+    assert better_candidate(pose(True, 0.0035), carried := pose(True, 0.004)) is carried  # within the margin: the carried stays
+    assert better_candidate(filtered := pose(True, 0.002), pose(True, 0.004)) is filtered  # clearly better depth: the filter's
+    assert better_candidate(filtered := pose(False, 0.002), pose(False, 0.004)) is filtered  # both failed: the filter's counts
 
 
 def test_an_object_without_a_segmentation_class_is_found_from_a_hint_and_vouched_for_by_depth(renderer, objects, perception):

@@ -25,6 +25,9 @@ from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profi
 from selfpose.train.registry import ModelSet, get_set, list_sets, register
 from selfpose.train.segmentation import batch_tensors, train_segmentation
 
+# networks trained in the test: `make test-isa` runs these again on a second CPU code path
+pytestmark = pytest.mark.trains_networks
+
 W, H = 160, 120
 K = intrinsics(150.0, 150.0, 79.5, 59.5)
 NAMES = ("foam_brick", "cracker_box")

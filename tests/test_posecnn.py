@@ -36,6 +36,9 @@ from selfpose.rotations import matrix_to_quaternion, random_rotations, rot_x, ro
 from selfpose.train.profiles import RotationHeadTraining
 from selfpose.train.rotation_head import train_rotation_head
 
+# networks trained in the test: `make test-isa` runs these again on a second CPU code path
+pytestmark = pytest.mark.trains_networks
+
 TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
 
 

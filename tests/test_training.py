@@ -24,6 +24,9 @@ from selfpose.train.precision import cpu_has_bf16, resolve
 from selfpose.train.profiles import AutoencoderTraining, SegmentationTraining
 from selfpose.train.segmentation import SceneBatches, batch_tensors, rotate_batch, train_segmentation
 
+# networks trained in the test: `make test-isa` runs these again on a second CPU code path
+pytestmark = pytest.mark.trains_networks
+
 TINY_SCENES = SyntheticConfig(width=64, height=48, objects_per_scene=(1, 2), distractors_per_scene=(0, 1), camera_distance=(0.35, 0.5), pool_size=4)
 
 

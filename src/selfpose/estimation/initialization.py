@@ -196,6 +196,10 @@ class PoseInitializer:
             self._refine(names, results, rgb, depth, K, masks)
         self._evaluate(names, results, rgb, depth, K, masks)
 
+    def check_intersections(self, names: Sequence[str], results: dict[str, ObjectPose]) -> None:
+        """Fail any accepted pose of ``names`` that interpenetrates another accepted pose in ``results`` (the others keep theirs)."""
+        self._reject_intersections(names, results)
+
     def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
         """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None).
 

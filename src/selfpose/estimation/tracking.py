@@ -12,7 +12,17 @@ pose ``T_base_cam`` from forward kinematics:
    evaluated by the gate (:meth:`PoseInitializer.verify`). An accepted
    refinement pulls the particles by its correction, so the filter does not
    drift away from what the depth confirms;
-4. an object whose evaluation failed ``lost_after`` frames in a row is
+4. the carried pose competes: the scene is static while the camera sweeps, so
+   an object's last verified pose, kept in the base frame and brought into the
+   new camera by forward kinematics, is a second candidate. All carried poses
+   are rendered together, refined and gated as the filter's were, and per
+   object the better one wins (:func:`better_candidate`): a pose the gate
+   passed beats one it failed; between two passed poses the carried one stays
+   unless the filter's depth error is lower by ``switch_margin_m``. When the
+   carried pose wins, the particles start again around it, so one filter step
+   that jumps to another mode (a look-alike view, a weak network) cannot throw
+   away a pose the depth confirmed;
+5. an object whose evaluation failed ``lost_after`` frames in a row is
    initialized again from the current frame (tracking recovers from loss
    instead of drifting); one that stays lost is tried after twice, four and
    eight times as many frames, so a hidden object does not stall the sweep.
@@ -55,6 +65,8 @@ class TrackSettings:
     verify: bool = True  # refine and evaluate every frame (the collection loop needs it; speed benchmarks may not)
     follow_refinement: bool = True  # an accepted refinement moves the particles by its correction
     encoder_bf16: bool = False  # RoIs encoded under bfloat16 autocast (see FilterSettings.encoder_bf16)
+    carry_verified: bool = True  # the last verified pose, moved by forward kinematics, competes with the filter's every frame
+    switch_margin_m: float = 0.001  # the filter's passed pose replaces a passed carried one only with a depth error lower by this
 
 
 @dataclass
@@ -67,6 +79,7 @@ class Track:
     failures: int = 0  # consecutive failed evaluations
     reinitializations: int = 0
     started_by: str = ""  # how the current track began: the initialization's method ("detection", "global")
+    T_base_obj: np.ndarray | None = None  # the last pose the gate passed, in the robot's base frame
 
 
 @dataclass
@@ -75,6 +88,7 @@ class TrackedFrame:
 
     poses: dict[str, ObjectPose]
     reinitialized: list[str] = field(default_factory=list)
+    carried: list[str] = field(default_factory=list)  # objects whose pose is their carried verified one (it beat the filter's)
     times: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TRACK_STAGES, 0.0))
 
     @property
@@ -109,14 +123,17 @@ class PoseTracker:
         for p in poses:
             self.tracks[p.name] = self._new_track(p, K)
 
-    def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0) -> Track:
+    def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0, T_base_obj: np.ndarray | None = None) -> Track:
+        """A track from an initialized ``pose``; ``T_base_obj`` is the object's verified base-frame pose so far (kept unless this one passed)."""
         f = None
         if pose.T_cam_obj is not None:
             self._starts += 1
             f = self.initializer.make_filter(pose.name, seed=self.seed * 100_003 + self._starts, settings=self._filter_settings)
             f.init_at(pose.T_cam_obj, K, spread_px=self.settings.start_spread_px, spread_m=self.settings.start_spread_m)
         failures = 0 if pose.accepted else self.settings.lost_after if pose.T_cam_obj is None else 1
-        return Track(pose.name, f, pose, failures=failures, reinitializations=reinitializations, started_by=pose.method)
+        if pose.accepted:
+            T_base_obj = self._T_base_cam @ pose.T_cam_obj
+        return Track(pose.name, f, pose, failures=failures, reinitializations=reinitializations, started_by=pose.method, T_base_obj=T_base_obj)
 
     @property
     def names(self) -> list[str]:
@@ -164,20 +181,51 @@ class PoseTracker:
             t0 = time.perf_counter()
             posed = [n for n in names if results[n].T_cam_obj is not None]
             init.verify(posed, results, rgb, depth, K, masks)
-            if s.follow_refinement:
-                for n in posed:
-                    r = results[n]
-                    if r.accepted and r.T_filter is not None:
-                        self.tracks[n].filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
+            if s.carry_verified:
+                out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks)
+            for n in names:
+                r, tr = results[n], self.tracks[n]
+                if n in out.carried:  # the particles follow the winner
+                    if tr.filter is None:  # lost, and found again where it was verified
+                        self._starts += 1
+                        tr.filter = init.make_filter(n, seed=self.seed * 100_003 + self._starts, settings=self._filter_settings)
+                    tr.filter.init_at(r.T_cam_obj, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
+                elif s.follow_refinement and r.accepted and r.T_filter is not None:
+                    tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
             out.times["verification"] = time.perf_counter() - t0
 
         for n, tr in self.tracks.items():
             tr.pose = results[n]
             tr.failures = 0 if results[n].accepted else tr.failures + 1
+            if results[n].accepted:
+                tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
         if s.verify:
             self._reinitialize(out, results, rgb, depth, K, hints)
         out.poses = results
         return out
+
+    def _compete(self, results: dict[str, ObjectPose], T_base_cam: np.ndarray, rgb, depth, K, masks) -> list[str]:
+        """Refine and gate every carried verified pose (all rendered together); where one is the better candidate it replaces the filter's.
+
+        Returns the names whose carried pose won. A filter's pose that won is then checked
+        against the carried winners for interpenetration (it fails if it sits inside one).
+        """
+        carried = {n: invert(T_base_cam) @ tr.T_base_obj for n, tr in self.tracks.items() if tr.T_base_obj is not None}
+        if not carried:
+            return []
+        candidates = dict(results)
+        for n, T in carried.items():
+            r = results[n]
+            candidates[n] = ObjectPose(n, T, Verdict.failed("not evaluated"), method=r.method, T_filter=r.T_filter, filter_score=r.filter_score)
+        self.initializer.verify(list(carried), candidates, rgb, depth, K, masks)
+        won = [n for n in carried if better_candidate(results[n], candidates[n], self.settings.switch_margin_m) is candidates[n]]
+        for n in won:
+            r, c = results[n], candidates[n]
+            c.times = {k: r.times.get(k, 0.0) + c.times.get(k, 0.0) for k in c.times}
+            results[n] = c
+        if won:
+            self.initializer.check_intersections([n for n in results if n not in won], results)
+        return won
 
     def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None) -> None:
         # an object that stays lost is tried less and less often: lost_after, then twice, four, eight times as many frames
@@ -188,7 +236,24 @@ class PoseTracker:
         budget = replace(self.initializer.settings, max_attempts=self.settings.reinit_attempts, time_budget_s=self.settings.reinit_budget_s)
         fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget)
         for p in fresh:
-            self.tracks[p.name] = self._new_track(p, K, self.tracks[p.name].reinitializations + 1)
+            old = self.tracks[p.name]
+            self.tracks[p.name] = self._new_track(p, K, old.reinitializations + 1, old.T_base_obj)
             results[p.name] = p
         out.reinitialized = lost
         out.times["reinitialization"] = time.perf_counter() - t0
+
+
+def better_candidate(filtered: ObjectPose, carried: ObjectPose, switch_margin_m: float = 0.001) -> ObjectPose:
+    """The tracker's rule between the filter's refined pose and the carried verified one (both gated on the same frame).
+
+    A pose the gate passed beats one it failed. Between two passed poses the carried
+    one stays unless the filter's depth error e is lower by ``switch_margin_m`` metres:
+    in a static scene the carried pose is what the depth confirmed before, so the filter
+    must explain the new depth clearly better to replace it. When both failed, the
+    filter's stands (its failure counts toward re-initialization).
+    """
+    if filtered.accepted != carried.accepted:
+        return filtered if filtered.accepted else carried
+    if not carried.accepted:
+        return filtered
+    return filtered if filtered.verdict.depth_error_m < carried.verdict.depth_error_m - switch_margin_m else carried
