@@ -12,8 +12,10 @@ Parts (each can be skipped):
   their scenes were initialized (detection or global);
 - tracking speed: one tracker update with 5 objects × 100 particles, with and
   without verification (render, SDF refinement, gate);
-- drift: a sweep tracked from true poses by forward kinematics alone versus
-  with the filter step (no verification, no refinement, no re-initialization).
+- drift: a sweep tracked from true poses by forward kinematics alone, with
+  the filter step alone (no verification, no refinement), and as collection
+  tracks (refinement, the gate, the carried verified pose competing), also
+  without the carried pose (the tracker before it) and without refinement.
 
 The pipeline never sees the truth: the oracle is read only in the frame hook.
 """
@@ -22,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
 import time
 from collections import Counter, defaultdict
@@ -40,9 +40,11 @@ from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import InitSettings, ObjectPose, PoseInitializer
 from selfpose.estimation.tracking import PoseTracker, TrackSettings
 from selfpose.evaluate.estimation import match_truth
+from selfpose.machine import describe
 from selfpose.objects.catalog import Catalog
 from selfpose.render.renderer import Renderer
 from selfpose.train.perception import load_perception
+from selfpose.train.precision import cpu_has_bf16
 from selfpose.train.profiles import get_profile
 from selfpose.world.config import WorldConfig
 from selfpose.world.factory import make_world
@@ -156,19 +158,26 @@ def tracking(args, perception, catalog, renderer) -> dict:
             f = world.camera.capture()
             frames.append((f, world.oracle.truth(f)))
         start = _true_start(world, perception, names, frames[0][0])
-        for label, settings in (("fk_only", TrackSettings(filter_step=False, verify=False)),
-                                ("filter", TrackSettings(verify=False, follow_refinement=False)),
-                                ("filter_verified", TrackSettings()),
-                                ("filter_bf16", TrackSettings(verify=False, follow_refinement=False, encoder_bf16=True)),
-                                ("filter_verified_bf16", TrackSettings(encoder_bf16=True))):
-            tracker = PoseTracker(init, settings, seed=1)
+        gate_only = PoseInitializer(perception, InitSettings(refinement=False), renderer=renderer)
+        variants = [("fk_only", init, TrackSettings(filter_step=False, verify=False)),
+                    ("filter", init, TrackSettings(verify=False, follow_refinement=False)),
+                    ("filter_verified_uncarried", init, TrackSettings(carry_verified=False)),  # the tracker before the carried pose competed
+                    ("filter_gated_carried", gate_only, TrackSettings()),  # no SDF refinement: the gate alone picks
+                    ("filter_verified_carried", init, TrackSettings())]  # the default: what collection runs
+        if cpu_has_bf16():  # bfloat16 autocast is emulated, and slow, on CPUs without it
+            variants += [("filter_bf16", init, TrackSettings(verify=False, follow_refinement=False, encoder_bf16=True)),
+                         ("filter_verified_carried_bf16", init, TrackSettings(encoder_bf16=True))]
+        for label, initializer, settings in variants:
+            tracker = PoseTracker(initializer, settings, seed=1)
             tracker.start(start, frames[0][0].K, frames[0][0].T_base_cam)
-            errs, times, stages = [], [], []
+            errs, times, stages, carried, accepted = [], [], [], [], []
             for f, truth in frames[1:]:
                 t0 = time.perf_counter()
                 r = tracker.update(f.rgb, f.depth, f.K, f.T_base_cam)
                 times.append(time.perf_counter() - t0)
                 stages.append(r.times)
+                carried.append(len(r.carried) / len(names))
+                accepted.append(np.mean([p.accepted for p in r.poses.values()]))
                 errs.append([match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m for n, p in r.poses.items()])
             errs = np.array(errs)
             out[label] = {
@@ -177,7 +186,11 @@ def tracking(args, perception, catalog, renderer) -> dict:
                 "add_s_median_mm_per_frame": [round(float(x) * 1000, 1) for x in np.median(errs, axis=1)],
                 "add_s_median_mm": round(float(np.median(errs)) * 1000, 2), "add_s_last_frame_median_mm": round(float(np.median(errs[-1])) * 1000, 2),
                 "over_2cm": round(float((errs > 0.02).mean()), 3),
+                "over_2cm_per_object": {n: round(float((errs[:, i] > 0.02).mean()), 3) for i, n in enumerate(names)},
+                "accepted": round(float(np.mean(accepted)), 3) if settings.verify else None,
+                "carried_won": round(float(np.mean(carried)), 3) if settings.verify else None,
             }
+        gate_only.close()
     return out
 
 
@@ -194,7 +207,7 @@ def main() -> None:
     ap.add_argument("--no-tracking", action="store_true")
     ap.add_argument("--json", help="write the figures to this file too")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}")
+    print(f"machine: {describe()}")
     catalog = Catalog()
     results = {}
     with Renderer() as renderer:
