@@ -131,6 +131,20 @@ def evaluate_pose(
     return Verdict(True, s, error, points, agreement=agreement)
 
 
+def depth_agreement(depth: np.ndarray, rendered_depth: np.ndarray, pixels: np.ndarray, margin_m: float, clip_m: float = 0.10) -> tuple[float, float]:
+    """How well a rendering explains the measured depth over ``pixels`` (H, W) bool: (e m, share).
+
+    e is the mean |D − D̂| over the pixels where both depths are valid (each
+    difference clipped at ``clip_m``; NaN where none is); share is the part of all
+    ``pixels`` whose measured depth agrees within ``margin_m`` (missing depth does not agree).
+    """
+    both = pixels & (depth > 0) & (rendered_depth > 0)
+    diff = np.abs(depth - rendered_depth)[both]
+    n = int(pixels.sum())
+    error = float(np.minimum(diff, clip_m).mean()) if len(diff) else float("nan")
+    return error, (float((diff < margin_m).sum()) / n if n else 0.0)
+
+
 def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.ndarray, settings: GateSettings = GateSettings()) -> Verdict:
     """The gate for an object whose appearance the auto-encoder cannot judge: shape and depth decide.
 

@@ -1,0 +1,397 @@
+"""Scene fusion: one pose per object per static scene, from every view that verified it (labels that hold across views).
+
+Between two interactions nothing on the table moves, so each object has one
+pose ``T_base_obj`` in the robot's base frame, seen from the 20–30 way points of
+the sweep, whose camera poses ``T_base_cam`` forward kinematics gives to a few
+millimetres. Each view whose single-frame gate passed the object gives a
+candidate ``T_base_cam · T_cam_obj``. A wrong pose that fits one frame's depth
+does not fit views spread over 100° of azimuth; fusion uses that:
+
+1. **consensus**: the distance between two candidates is their shape distance
+   (the symmetric ADD-S of the model's points, so a can's free spin about its
+   axis or a brick's symmetry is no disagreement, bounded below by the centres'
+   distance, :func:`shape_distance`); every candidate is a
+   hypothesis, its inliers the candidates within ``inlier_m`` (above the FK
+   error, below a wrong pose), and the hypothesis with the most inliers wins
+   (ties: the smallest summed distance): RANSAC over the candidates themselves;
+   The fused pose starts from the inlier closest to all others in ADD
+   (:func:`rotation_medoid`): inliers may differ by a rotation the shape hides
+   but the texture shows (a box turned 180°), and the majority's orientation wins;
+2. **acceptance**: at least ``min_inliers`` inliers, more than
+   ``min_inlier_share`` of the candidates (no majority, no label), and inlier
+   views whose directions, seen from the object, span at least
+   ``min_spread_deg`` (a wrong pose can fit a narrow fan of views);
+3. **one joint refinement** of every accepted object's base-frame pose against
+   the depth of all its inlier views, with a small correction of every view's
+   camera pose under the forward-kinematics prior (σ ``camera_sigma_m``,
+   ``camera_sigma_rad``), shared by all objects of that view:
+
+       E = Σ_v Σ_o Σ_i ρ(SDF_o(T_obj_base · T_base_cam^v · exp(δ_v) · p_i)) + ½ Σ_v ‖δ_v / σ‖² · c²
+
+   (ρ Huber with corner c, p_i the view's depth points of the object, δ_v the
+   camera correction), Levenberg–Marquardt on SE(3) with the SDF's gradients,
+   as the single-frame refinement (:mod:`selfpose.estimation.refine`) but over
+   all views at once: a small factor graph solved in closed form per step
+   (docs/collection.md says why not gtsam, with the measurement);
+4. **explanation**: every fused object rendered together in every view; in a
+   view where an object is visible, its fused pose explains the view when its
+   depth agrees (:func:`selfpose.estimation.evaluation.depth_agreement`).
+   An object whose fused pose explains fewer than ``min_explained_share`` of
+   the views it is visible in is refused. The others are labelled in every view
+   their pose explains, views the single-frame gate failed included.
+
+Nothing here sees the truth: candidates come from the tracker, depth and camera
+poses from the robot.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from selfpose.estimation.evaluation import depth_agreement
+from selfpose.estimation.refine import object_points
+from selfpose.geometry import invert, make_transform
+from selfpose.objects.model import ObjectModel
+from selfpose.rotations import matrix_to_rotvec, rotvec_to_matrix
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """Scene fusion's settings; distances in metres, angles in degrees or radians as named."""
+
+    inlier_m: float = 0.015  # shape distance to the hypothesis: above the FK / hand-eye error (~5 mm), below a wrong pose
+    min_inliers: int = 3
+    min_inlier_share: float = 0.5  # inliers must be more than this share of the candidates (a majority)
+    min_spread_deg: float = 15.0  # the inlier views' directions, seen from the object, must span this
+    refine: bool = True
+    rounds: int = 2  # re-select each view's points around the refined poses this many times in all
+    iterations: int = 15  # Levenberg–Marquardt steps per round
+    margin_m: float = 0.02  # a view's points of an object: rendered there and |D − D̂| < margin (as the single-frame refinement)
+    huber_m: float = 0.002
+    points_per_view: int = 400  # per object and view, evenly subsampled
+    camera_sigma_m: float = 0.005  # prior on each view's camera correction: the hand-eye error
+    camera_sigma_rad: float = 0.01
+    max_depth_error_m: float = 0.01  # a view is explained when the fused pose's mean |D − D̂| is at most this ...
+    min_agreement: float = 0.5  # ... and this share of its visible pixels agrees within margin_m
+    min_visible_px: int = 80  # fewer visible rendered pixels: the object does not count as seen in that view
+    min_explained_share: float = 0.8  # of the views an object is seen in, the share its fused pose must explain
+    shape_points: int = 300  # model points for the shape distance
+
+
+@dataclass
+class SceneView:
+    """One buffered frame of a static scene: depth (H, W) m, intrinsics K (3, 3), ``T_base_cam`` (4, 4) from forward kinematics.
+
+    ``candidates`` maps object names to the ``T_cam_obj`` (4, 4) that the single-frame
+    gate passed in this view (objects it failed are absent).
+    """
+
+    depth: np.ndarray
+    K: np.ndarray
+    T_base_cam: np.ndarray
+    candidates: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class FusedObject:
+    """What fusion decided for one object: its base-frame pose (None: refused, with ``reason``), the views behind it."""
+
+    name: str
+    T_base_obj: np.ndarray | None
+    candidates: int  # views whose gate passed it
+    inliers: list[int]  # view indices agreeing with the consensus
+    spread_deg: float  # of the inlier views' directions
+    explained: list[int] = field(default_factory=list)  # views where the fused pose explains the depth (its labels)
+    seen: int = 0  # views where the fused pose is visible
+    reason: str = ""  # why it was refused ("" if fused)
+
+    @property
+    def fused(self) -> bool:
+        return self.T_base_obj is not None and not self.reason
+
+
+@dataclass
+class SceneFusionResult:
+    """Per object its :class:`FusedObject`; per view the corrected camera pose ``T_base_cam`` (4, 4); time per stage (s)."""
+
+    objects: dict[str, FusedObject]
+    T_base_cams: list[np.ndarray]
+    times: dict[str, float]
+
+    def labels(self, view: int) -> list[tuple[str, np.ndarray]]:
+        """(name, T_cam_obj) of every fused object the fused pose explains in ``view``, in its corrected camera."""
+        T_cam_base = invert(self.T_base_cams[view])
+        return [(n, T_cam_base @ o.T_base_obj) for n, o in self.objects.items() if o.fused and view in o.explained]
+
+
+def shape_distance(points: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """How far apart two poses ``T_a``, ``T_b`` (4, 4) put the shape (m): the larger of the centres' distance and the symmetric ADD-S.
+
+    ADD-S (the mean closest-point distance of the model points (N, 3), both ways) is
+    zero for two poses related by a symmetry of the shape, so a rotation the shape
+    does not show (a can about its axis) is no disagreement; but it understates a
+    shift (a can moved 3 cm sideways: 13 mm), so the distance of the model origins,
+    which the catalog puts at the shape's centre, bounds it from below.
+    """
+    pa = points @ T_a[:3, :3].T + T_a[:3, 3]
+    pb = points @ T_b[:3, :3].T + T_b[:3, 3]
+    adds = 0.5 * float(cKDTree(pa).query(pb)[0].mean() + cKDTree(pb).query(pa)[0].mean())
+    return max(adds, float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])))
+
+
+def consensus(poses: np.ndarray, points: np.ndarray, inlier_m: float) -> tuple[int, list[int]]:
+    """The candidate (index into ``poses`` (N, 4, 4)) with the most others within ``inlier_m`` shape distance, and those inliers (itself included).
+
+    Ties go to the smallest summed distance to its inliers. ``points`` (M, 3) are model points.
+    """
+    n = len(poses)
+    d = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1, n):
+            d[i, j] = d[j, i] = shape_distance(points, poses[i], poses[j])
+    inside = d < inlier_m
+    count = inside.sum(1)
+    spread = np.where(inside, d, 0.0).sum(1)
+    best = int(np.lexsort((spread, -count))[0])
+    return best, [int(j) for j in np.nonzero(inside[best])[0]]
+
+
+def rotation_medoid(poses: np.ndarray, points: np.ndarray) -> int:
+    """The pose (index into ``poses`` (N, 4, 4)) with the smallest summed ADD to the others: the majority's orientation.
+
+    The consensus agrees on the shape; its inliers may still differ by a rotation
+    the shape hides but the texture shows (a box turned 180°). The fused pose starts
+    from the candidate closest to all others with every point told apart (ADD, not
+    ADD-S), so a minority turned by a hidden symmetry does not pick the orientation.
+    """
+    p = np.stack([points @ T[:3, :3].T + T[:3, 3] for T in poses])  # (N, M, 3)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1).mean(-1)  # (N, N) ADD
+    return int(np.argmin(d.sum(1)))
+
+
+def view_spread_deg(T_base_obj: np.ndarray, T_base_cams: Sequence[np.ndarray]) -> float:
+    """The largest angle (degrees) between two viewing directions, object centre → camera centre, of the given views."""
+    c = np.array([T[:3, 3] for T in T_base_cams]) - T_base_obj[:3, 3]
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    return float(np.degrees(np.arccos(np.clip(c @ c.T, -1.0, 1.0)).max())) if len(c) > 1 else 0.0
+
+
+class SceneFusion:
+    """Fuses the buffered views of one static scene (see the module docstring); one per collector, reused across scenes."""
+
+    def __init__(self, models: Mapping[str, ObjectModel], sdfs, renderer, settings: FusionSettings = FusionSettings()):
+        """``models``: name → model; ``sdfs``: name → :class:`SignedDistanceField` (a mapping or a callable); ``renderer``: the system's."""
+        self.models = dict(models)
+        self._sdf = sdfs if callable(sdfs) else sdfs.__getitem__
+        self.renderer = renderer
+        self.settings = settings
+        self._points: dict[str, np.ndarray] = {}
+
+    def shape_points(self, name: str) -> np.ndarray:
+        if name not in self._points:
+            v = np.asarray(self.models[name].vertices, dtype=np.float64)
+            self._points[name] = v[np.linspace(0, len(v) - 1, min(len(v), self.settings.shape_points)).astype(np.int64)]
+        return self._points[name]
+
+    def __call__(self, views: Sequence[SceneView], names: Sequence[str]) -> SceneFusionResult:
+        """Fuse ``views`` of the objects ``names``; every name gets a :class:`FusedObject`, fused or refused with its reason."""
+        s = self.settings
+        times = dict.fromkeys(("consensus", "refinement", "explanation"), 0.0)
+        t0 = time.perf_counter()
+        objects = {n: self._consensus(n, views) for n in names}
+        times["consensus"] = time.perf_counter() - t0
+        T_base_cams = [np.asarray(v.T_base_cam, dtype=np.float64).copy() for v in views]
+        t0 = time.perf_counter()
+        if s.refine and any(o.fused for o in objects.values()):
+            self._refine(views, objects, T_base_cams)
+        times["refinement"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self._explain(views, objects, T_base_cams)
+        times["explanation"] = time.perf_counter() - t0
+        return SceneFusionResult(objects, T_base_cams, times)
+
+    # -- 1, 2: consensus and acceptance -------------------------------------------------------------
+
+    def _consensus(self, name: str, views: Sequence[SceneView]) -> FusedObject:
+        s = self.settings
+        idx = [i for i, v in enumerate(views) if name in v.candidates]
+        if not idx:
+            return FusedObject(name, None, 0, [], 0.0, reason="no view verified it")
+        poses = np.array([views[i].T_base_cam @ views[i].candidates[name] for i in idx])
+        points = self.shape_points(name)
+        best, inl = consensus(poses, points, s.inlier_m)
+        inliers = [idx[j] for j in inl]
+        start = rotation_medoid(poses[inl], points)
+        spread = view_spread_deg(poses[best], [views[i].T_base_cam for i in inliers])
+        out = FusedObject(name, poses[inl][start], len(idx), inliers, spread)
+        if len(inliers) < s.min_inliers:
+            out.reason = f"too few views agree ({len(inliers)} of {len(idx)} < {s.min_inliers})"
+        elif len(inliers) <= s.min_inlier_share * len(idx):
+            out.reason = f"no majority: {len(inliers)} of {len(idx)} views agree"
+        elif spread < s.min_spread_deg:
+            out.reason = f"the agreeing views span {spread:.0f}° < {s.min_spread_deg:g}°"
+        return out
+
+    # -- 3: the joint refinement --------------------------------------------------------------------
+
+    def _view_points(self, views, objects, T_base_cams) -> dict[tuple[int, str], np.ndarray]:
+        """Per (view, object) the camera-frame depth points (N, 3) of the object at its current fused pose (inlier views only)."""
+        s = self.settings
+        fused = [n for n, o in objects.items() if o.fused]
+        out = {}
+        for v, view in enumerate(views):
+            here = [n for n in fused if v in objects[n].inliers]
+            if not here:
+                continue
+            render, ids = self._render(view, fused, objects, T_base_cams[v])
+            for n in here:
+                visible = render.mask == ids[n]
+                pts = object_points(view.depth, view.K, visible, visible, render.depth, s.margin_m)
+                if len(pts) > s.points_per_view:
+                    pts = pts[np.linspace(0, len(pts) - 1, s.points_per_view).astype(np.int64)]
+                if len(pts) >= 10:
+                    out[v, n] = pts
+        return out
+
+    def _refine(self, views, objects, T_base_cams) -> None:
+        s = self.settings
+        fused = [n for n, o in objects.items() if o.fused]
+        T_obj = {n: objects[n].T_base_obj.copy() for n in fused}
+        T_fk = [T.copy() for T in T_base_cams]
+        for _ in range(s.rounds):
+            pts = self._view_points(views, objects, T_base_cams)
+            if not pts:
+                return
+            cams = sorted({v for v, _ in pts})
+            solve_scene(pts, T_obj, T_base_cams, T_fk, cams, self._sdf, s)
+            for n in fused:
+                objects[n].T_base_obj = T_obj[n].copy()
+
+    # -- 4: explanation ---------------------------------------------------------------------------
+
+    def _explain(self, views, objects, T_base_cams) -> None:
+        s = self.settings
+        placed = [n for n, o in objects.items() if o.T_base_obj is not None]  # refused ones still occlude
+        for v, view in enumerate(views):
+            if not placed:
+                break
+            render, ids = self._render(view, placed, objects, T_base_cams[v])
+            for n in placed:
+                o = objects[n]
+                visible = render.mask == ids[n]
+                if visible.sum() < s.min_visible_px:
+                    continue
+                o.seen += 1
+                error, agreement = depth_agreement(view.depth, render.depth, visible, s.margin_m)
+                if error <= s.max_depth_error_m and agreement >= s.min_agreement:
+                    o.explained.append(v)
+        for o in objects.values():
+            if o.fused and o.seen and len(o.explained) < s.min_explained_share * o.seen:
+                o.reason = f"the fused pose explains the depth in {len(o.explained)} of the {o.seen} views it is seen in"
+            elif o.fused and not o.seen:
+                o.reason = "the fused pose is visible in no view"
+
+    def _render(self, view: SceneView, names, objects, T_base_cam):
+        h, w = view.depth.shape
+        T_cam_base = invert(T_base_cam)
+        out = self.renderer.render(view.K, (w, h), [(self.models[n], T_cam_base @ objects[n].T_base_obj) for n in names])
+        return out, {n: i + 1 for i, n in enumerate(names)}
+
+
+def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, np.ndarray], T_cam: list[np.ndarray], T_fk: Sequence[np.ndarray],
+                cams: Sequence[int], sdf_of, settings: FusionSettings = FusionSettings()) -> float:
+    """Levenberg–Marquardt on E (module docstring) over the objects' ``T_obj`` (name → T_base_obj) and the cameras ``T_cam[v]`` for v in ``cams``; in place.
+
+    ``points[(v, name)]`` (N, 3) are camera-frame depth points of ``name`` in view v;
+    ``T_fk[v]`` the forward-kinematics camera pose the prior pulls toward; ``sdf_of(name)``
+    the object's field. Objects perturb on the left in the base frame, cameras on the
+    right in their own frame. Returns the final energy. A step is taken only if it lowers E.
+    """
+    s = settings
+    names = sorted({n for _, n in points})
+    col = {n: 6 * i for i, n in enumerate(names)}
+    col.update({v: 6 * (len(names) + i) for i, v in enumerate(cams)})
+    size = 6 * (len(names) + len(cams))
+    c = s.huber_m
+    prior = np.array([c / s.camera_sigma_rad] * 3 + [c / s.camera_sigma_m] * 3)
+
+    def residuals(T_obj, T_cam):
+        out = {}
+        for (v, n), p in points.items():
+            x = p @ T_cam[v][:3, :3].T + T_cam[v][:3, 3]  # base frame
+            q = (x - T_obj[n][:3, 3]) @ T_obj[n][:3, :3]
+            r, g = sdf_of(n).query(q)
+            out[v, n] = (r, g, x)
+        return out
+
+    def camera_offsets(T_cam):
+        return {v: _log(invert(T_fk[v]) @ T_cam[v]) for v in cams}
+
+    def energy(res, offsets):
+        data = sum(float(_huber(r, c).sum()) for r, _, _ in res.values())
+        return data + 0.5 * sum(float(((prior * d) ** 2).sum()) for d in offsets.values())
+
+    res, offsets = residuals(T_obj, T_cam), camera_offsets(T_cam)
+    E = energy(res, offsets)
+    mu = 1e-3
+    for _ in range(s.iterations):
+        H = np.zeros((size, size))
+        b = np.zeros(size)
+        for (v, n), (r, g, x) in res.items():
+            nb = g @ T_obj[n][:3, :3].T  # gradients in the base frame
+            nc = nb @ T_cam[v][:3, :3]  # and in the camera frame
+            p = points[v, n]
+            J = np.hstack([np.cross(nb, x), -nb, np.cross(p, nc), nc])  # (N, 12): ∂r/∂(ω_o, v_o, ω_v, v_v)
+            w = np.where(np.abs(r) <= c, 1.0, c / np.maximum(np.abs(r), 1e-12))
+            ix = np.r_[col[n]:col[n] + 6, col[v]:col[v] + 6]
+            H[np.ix_(ix, ix)] += J.T @ (J * w[:, None])
+            b[ix] += J.T @ (w * r)
+        for v, d in offsets.items():
+            k = slice(col[v], col[v] + 6)
+            H[k, k] += np.diag(prior**2)
+            b[k] += prior**2 * d
+        taken = False
+        for _ in range(8):
+            A = H + mu * np.diag(np.diag(H) + 1e-9)
+            try:
+                delta = -np.linalg.solve(A, b)
+            except np.linalg.LinAlgError:
+                mu *= 10
+                continue
+            T_obj_new = {n: _exp(delta[col[n]:col[n] + 6]) @ T_obj[n] for n in names}
+            T_cam_new = list(T_cam)
+            for v in cams:
+                T_cam_new[v] = T_cam[v] @ _exp(delta[col[v]:col[v] + 6])
+            res_new, off_new = residuals(T_obj_new, T_cam_new), camera_offsets(T_cam_new)
+            E_new = energy(res_new, off_new)
+            if E_new < E:
+                T_obj.update(T_obj_new)
+                T_cam[:] = T_cam_new
+                res, offsets, E = res_new, off_new, E_new
+                mu = max(mu / 3, 1e-7)
+                taken = True
+                break
+            mu *= 10
+        if not taken or np.abs(delta).sum() < 1e-7:
+            break
+    return E
+
+
+def _huber(r: np.ndarray, c: float) -> np.ndarray:
+    a = np.abs(r)
+    return np.where(a <= c, 0.5 * r * r, c * (a - 0.5 * c))
+
+
+def _exp(xi: np.ndarray) -> np.ndarray:
+    """exp((ω, v)) as a 4 × 4 transform: rotation by ω, then translation v (first order in v, as refine.py)."""
+    return make_transform(rotvec_to_matrix(xi[:3]), xi[3:])
+
+
+def _log(T: np.ndarray) -> np.ndarray:
+    """(ω, t) of a small transform: its rotation vector and translation (the inverse of :func:`_exp` to first order)."""
+    return np.concatenate([matrix_to_rotvec(T[:3, :3]), T[:3, 3]])

@@ -1,0 +1,109 @@
+"""Scene fusion on rendered views of a static scene: consensus, the joint refinement, labels only where the fused pose explains the depth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView, consensus, shape_distance, view_spread_deg
+from selfpose.estimation.sdf import cached_sdf
+from selfpose.evaluate.pose_error import add, add_s
+from selfpose.geometry import intrinsics, invert, look_at, make_transform
+from selfpose.objects.catalog import Catalog
+from selfpose.rotations import rot_x, rot_z, rotvec_to_matrix
+
+K = intrinsics(320.0, 320.0, 159.5, 119.5)
+SIZE = (320, 240)
+NAMES = ("cracker_box", "tomato_soup_can")
+TRUTH = {
+    "cracker_box": make_transform(rot_z(0.4), [0.05, -0.02, 0.107]),
+    "tomato_soup_can": make_transform(rot_z(1.1), [-0.06, 0.05, 0.051]),
+}
+
+
+@pytest.fixture(scope="module")
+def scene(renderer):
+    """Models, SDFs and 12 views over 110° of azimuth: depth rendered at the true cameras, FK poses with 5 mm / 0.01 rad noise."""
+    catalog = Catalog()
+    models = {n: catalog.get(n) for n in NAMES}
+    sdfs = {n: cached_sdf(models[n]) for n in NAMES}
+    rng = np.random.default_rng(7)
+    views, true_cams = [], []
+    for az in np.radians(np.linspace(0.0, 110.0, 12)):
+        eye = 0.6 * np.array([np.cos(az) * np.cos(0.7), np.sin(az) * np.cos(0.7), np.sin(0.7)])
+        T_true = look_at(eye, np.array([0.0, 0.0, 0.06]), np.array([0.0, 0.0, 1.0]))
+        out = renderer.render(K, SIZE, [(models[n], invert(T_true) @ TRUTH[n]) for n in NAMES])
+        noise = make_transform(rotvec_to_matrix(rng.normal(0.0, 0.01 / np.sqrt(3), 3)), rng.normal(0.0, 0.005 / np.sqrt(3), 3))
+        views.append(SceneView(out.depth, K, T_true @ noise))
+        true_cams.append(T_true)
+    return models, sdfs, views, true_cams
+
+
+def _candidates(views, true_cams, rng, outliers: dict[str, list[int]]):
+    """Each view's single-frame estimates: the truth in its true camera (1 mm noise, the can spun about its axis), or an outlier."""
+    for i, (view, T_true) in enumerate(zip(views, true_cams)):
+        view.candidates = {}
+        for n in NAMES:
+            T = invert(T_true) @ TRUTH[n]
+            if n == "tomato_soup_can":
+                T = T @ make_transform(rot_z(rng.uniform(0, 2 * np.pi)), np.zeros(3))  # a spin the shape does not show
+            T[:3, 3] += rng.normal(0.0, 0.001, 3)
+            if i in outliers.get(n, []):
+                T = T @ make_transform(rot_x(np.pi), [0.0, 0.0, 0.0]) if i % 2 else T @ make_transform(np.eye(3), [0.05, 0.0, 0.0])
+            view.candidates[n] = T
+
+
+def test_the_shape_distance_ignores_a_spin_about_a_can_s_axis_but_not_a_shift():
+    model = Catalog().get("tomato_soup_can")
+    points = np.asarray(model.vertices, dtype=np.float64)
+    T = TRUTH["tomato_soup_can"]
+    assert shape_distance(points, T, T @ make_transform(rot_z(1.3), np.zeros(3))) < 0.002
+    assert shape_distance(points, T, T @ make_transform(np.eye(3), [0.03, 0.0, 0.0])) > 0.015
+
+
+def test_fusion_recovers_the_poses_within_3_mm_though_30_percent_of_the_views_are_wrong(renderer, scene):
+    """Per object 3–4 of 12 candidates are wrong: 5 cm off (no inliers) or flipped by 180° (the box's shape hides it; its orientation is outvoted)."""
+    models, sdfs, views, true_cams = scene
+    wrong = {"cracker_box": [1, 4, 8, 11], "tomato_soup_can": [2, 5, 7]}  # flipped (odd), 5 cm off (even)
+    _candidates(views, true_cams, np.random.default_rng(3), wrong)
+    fusion = SceneFusion(models, sdfs, renderer)
+    result = fusion(views, NAMES)
+    for n in NAMES:
+        o = result.objects[n]
+        assert o.fused, o.reason
+        assert sorted(set(range(12)) - set(o.inliers)) == [i for i in wrong[n] if i % 2 == 0]
+        T, G = o.T_base_obj, TRUTH[n]
+        assert add_s(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], models[n].vertices) < 0.003
+        assert len(o.explained) >= 10  # labels reach the views whose single-frame estimate was wrong
+    box = result.objects["cracker_box"].T_base_obj
+    assert add(box[:3, :3], box[:3, 3], TRUTH["cracker_box"][:3, :3], TRUTH["cracker_box"][:3, 3], models["cracker_box"].vertices) < 0.003
+    # the corrected cameras moved toward the true ones
+    before = np.median([np.linalg.norm(v.T_base_cam[:3, 3] - T[:3, 3]) for v, T in zip(views, true_cams)])
+    after = np.median([np.linalg.norm(C[:3, 3] - T[:3, 3]) for C, T in zip(result.T_base_cams, true_cams)])
+    assert after < before
+    assert [n for n, _ in result.labels(1)] == list(NAMES)
+
+
+def test_views_that_disagree_with_no_majority_give_no_label(renderer, scene):
+    """Six views: the box right in three, the same 5 cm off in the other three (three against three); the can right in the five that have it."""
+    models, sdfs, views, true_cams = scene
+    few = views[:6]
+    _candidates(few, true_cams[:6], np.random.default_rng(4), {})
+    for v in few[3:]:
+        v.candidates["cracker_box"] = invert(v.T_base_cam) @ TRUTH["cracker_box"] @ make_transform(np.eye(3), [0.05, 0.0, 0.0])
+    few[1].candidates.pop("tomato_soup_can")
+    result = SceneFusion(models, sdfs, renderer, FusionSettings(min_spread_deg=0.0))(few, NAMES)
+    box = result.objects["cracker_box"]
+    assert not box.fused and box.reason.startswith("no majority"), box.reason
+    assert all("cracker_box" not in [n for n, _ in result.labels(v)] for v in range(6))
+    assert result.objects["tomato_soup_can"].fused, result.objects["tomato_soup_can"].reason
+
+
+def test_consensus_and_view_spread_on_plain_poses():
+    points = np.array([[0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05], [-0.05, 0, 0]])
+    good = [make_transform(np.eye(3), [0.001 * i, 0, 0]) for i in range(4)]
+    bad = [make_transform(np.eye(3), [0.1, 0, 0]), make_transform(rot_x(np.pi / 2), [0, 0, 0])]
+    best, inliers = consensus(np.array(bad[:1] + good + bad[1:]), points, 0.01)
+    assert inliers == [1, 2, 3, 4] and best in inliers
+    cams = [make_transform(np.eye(3), [np.cos(a), np.sin(a), 0.0]) for a in np.radians([0.0, 30.0, 90.0])]
+    assert view_spread_deg(np.eye(4), cams) == pytest.approx(90.0)
