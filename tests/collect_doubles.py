@@ -10,10 +10,13 @@ run that test_collect.py kills mid-scene.
 from __future__ import annotations
 
 import sys
+import time
+from pathlib import Path
 
 from selfpose.collect.loop import Collector, CollectSettings, Curriculum
 from selfpose.collect.waypoints import ViewPolicy
 from selfpose.estimation.evaluation import Verdict
+from selfpose.estimation.fusion import FusionSettings
 from selfpose.estimation.initialization import ObjectPose
 from selfpose.estimation.tracking import Track, TrackedFrame
 from selfpose.world.config import WorldConfig, noiseless
@@ -53,39 +56,93 @@ class OracleInitializer:
 
 
 class OracleTracker:
-    """Tracking that reports the true poses of every frame, each accepted."""
+    """Tracking that reports the true poses of every frame, each accepted; ``fail`` objects fail every other frame, 5 cm off."""
 
-    def __init__(self, world):
+    def __init__(self, world, fail: tuple[str, ...] = ()):
         self.world = world
+        self.fail = set(fail)
         self.tracks: dict[str, Track] = {}
+        self.updates = 0
 
     def start(self, poses, K, T_base_cam):
         self.tracks = {p.name: Track(p.name, None, p) for p in poses}
 
     def update(self, rgb, depth, K, T_base_cam, hints=None):
         truth = _truth(self.world, self.tracks)
+        self.updates += 1
         poses = {n: ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
+        for n in self.fail & set(poses):
+            if self.updates % 2 == 0:
+                off = truth[n].copy()
+                off[:3, 3] += (0.05, 0.0, 0.0)
+                poses[n] = ObjectPose(n, off, Verdict(False, 0.2, 0.03, 10, "depth error 30 mm > 10 mm"), method="detection")
         for n, p in poses.items():
             self.tracks[n].pose = p
         return TrackedFrame(poses=poses)
 
 
-def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), fail_times=10**9, on_frame=None) -> Collector:
+def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), fail_times=10**9, on_frame=None, track_fail=()) -> Collector:
     from selfpose.objects.catalog import Catalog
 
     catalog = Catalog()
     models = {n: catalog.get(n) for n in ("foam_brick", "tomato_soup_can")}
     return Collector(world.robot, world.camera, world.workspace, OracleInitializer(world, fail, fail_times), None, settings,
-                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world), renderer=renderer)
+                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world, track_fail), renderer=renderer)
 
 
 def settings(scenes: int) -> CollectSettings:
-    return CollectSettings(scenes=scenes, curriculum=Curriculum(single_object_scenes=1, interactions_per_setup=0), policy=SMALL_POLICY, interaction="none")
+    # the small sweep spans 40° of azimuth at two elevations, at 160 × 120: fusion asks its agreeing views to span 5°, not the
+    # 15° of a full sweep, and counts an object as seen from 20 visible pixels (80 at 640 × 480)
+    return CollectSettings(scenes=scenes, curriculum=Curriculum(single_object_scenes=1, interactions_per_setup=0), policy=SMALL_POLICY, interaction="none",
+                           fusion=FusionSettings(min_spread_deg=5.0, min_visible_px=20))
 
 
-if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES
+class PausingTracker(OracleTracker):
+    """The oracle tracker, which marks ``marker`` and sleeps at frame ``frame`` of the ``scene``-th scene it tracks (where a test kills the run)."""
+
+    def __init__(self, world, marker: Path, scene: int, frame: int = 1):
+        super().__init__(world)
+        self.marker, self.scene, self.frame = marker, scene, frame
+        self.scenes, self.frames = -1, 0
+
+    def start(self, poses, K, T_base_cam):
+        super().start(poses, K, T_base_cam)
+        self.scenes, self.frames = self.scenes + 1, 0
+
+    def update(self, rgb, depth, K, T_base_cam, hints=None):
+        self.frames += 1
+        if self.scenes == self.scene and self.frames == self.frame:
+            self.marker.touch()
+            time.sleep(120)
+        return super().update(rgb, depth, K, T_base_cam, hints)
+
+
+class PausingInteractor:
+    """An interaction that marks ``marker`` and sleeps: the run is killed after a scene's last frame, before its record reaches the log."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def interact(self, kind, estimates, rng):
+        self.marker.touch()
+        time.sleep(120)
+        raise AssertionError("the test should have killed this run")
+
+
+if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES [sweep|interaction MARKER]
+    from dataclasses import replace
+
     from selfpose.world.factory import make_world
 
     out, scenes = sys.argv[1], int(sys.argv[2])
     with make_world(small_world_config()) as world:
-        oracle_collector(world, settings(scenes)).run(out, ["foam_brick", "tomato_soup_can"], progress=False)
+        collector = oracle_collector(world, settings(scenes))
+        if len(sys.argv) > 3:
+            pause, marker = sys.argv[3], Path(sys.argv[4])
+            tracker = PausingTracker(world, marker, scene=1)
+            if pause == "sweep":
+                collector.tracker_factory = lambda seed: tracker
+            else:
+                collector.interactor = PausingInteractor(marker)
+                collector.settings = replace(collector.settings, interaction="push")
+        collector.run(out, ["foam_brick", "tomato_soup_can"], progress=False)

@@ -59,11 +59,75 @@ def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
     assert len(gt) == views - records[1].skipped_views and all(len(v) == 2 for v in gt.values())
     frame = seen[-1][0]
     last = max(gt)
-    assert np.allclose(cams[last]["T_world_cam"], frame.T_base_cam, atol=1e-6)
+    # the stored camera is forward kinematics as fusion corrected it (the labels' camera); in this noiseless world, within 1 mm
+    assert np.allclose(cams[last]["T_world_cam"], frame.T_base_cam, atol=1e-3)
     assert all(0 < rec["visib_fract"] <= 1 and rec["px_count_visib"] > 20 for rec in info[last])
     assert read_mask(scenes[1], last, 0).sum() >= read_mask(scenes[1], last, 0, visible=True).sum() > 0
     assert [sorted(r.objects) for r in records] == [["foam_brick"], ["foam_brick", "tomato_soup_can"]]
     assert records[0].initialization["foam_brick"]["accepted"] and records[0].scene_id == 0
+
+
+@pytest.mark.parametrize("labels", ["fused", "per_frame"])
+def test_frames_the_single_frame_gate_failed_receive_fused_labels_whose_masks_match_the_visibility(world, tmp_path, labels):
+    """The brick's tracked pose fails the gate 5 cm off on every other frame: fusion labels it there all the same, per-frame labels lose those frames."""
+    from dataclasses import replace
+
+    seen = []
+    collector = oracle_collector(world, replace(settings(1), labels=labels), track_fail=("foam_brick",),
+                                 on_frame=lambda f, tracked, saved: seen.append((world.oracle.truth(f), tracked, saved)))
+    summary = collector.run(tmp_path / "ds", ["foam_brick"], progress=False)
+    failed = [not t.poses["foam_brick"].accepted for _, t, _ in seen]
+    assert any(failed) and not all(failed)
+    if labels == "per_frame":
+        assert summary.images == failed.count(False)
+        return
+    assert summary.images == len(seen) == summary.instances["foam_brick"]
+    (scene,) = dataset_scenes(tmp_path / "ds")
+    gt = read_scene_gt(scene)
+    for image_id, (truth, _, _) in zip(sorted(gt), seen):
+        (label,) = gt[image_id]
+        (inst,) = truth.names
+        true, saved = truth.mask(inst), read_mask(scene, image_id, 0, visible=True)
+        assert (saved & true).sum() / (saved | true).sum() > 0.8, (image_id, failed[image_id])
+        assert np.linalg.norm(label["T_cam_obj"][:3, 3] - truth.T_cam_obj[inst][:3, 3]) < 0.005
+
+
+def _run_killed_at(pause: str, out, tmp_path, scenes: int = 2) -> None:
+    """Start a collection in a subprocess, wait until it pauses at ``pause`` ("sweep": scene 1's first frame;
+    "interaction": after scene 0's last frame), and SIGKILL it there."""
+    marker = tmp_path / f"paused-{pause}"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, str(TESTS / "collect_doubles.py"), str(out), str(scenes), pause, str(marker)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
+        time.sleep(0.05)
+    assert proc.poll() is None and marker.exists(), proc.stdout.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+def test_a_run_killed_mid_sweep_writes_nothing_of_that_scene_and_resumes_it(world, tmp_path, cache):
+    out = tmp_path / "ds"
+    _run_killed_at("sweep", out, tmp_path)
+    split = out / "train"
+    assert sorted(p.name for p in split.iterdir()) == ["000000"]  # scene 1 was buffered, not written: no folder, not even a partial one
+    assert [r.index for r in read_run_log(out)] == [0]
+    summary = oracle_collector(world, settings(2)).run(out, ["foam_brick", "tomato_soup_can"], progress=False)
+    assert [p.name for p in dataset_scenes(out)] == ["000000", "000001"]
+    assert [r.index for r in read_run_log(out)] == [0, 1] and summary.scenes == 2
+
+
+def test_a_run_killed_between_a_scene_s_last_frame_and_its_interaction_does_not_collect_it_again(world, tmp_path, cache):
+    out = tmp_path / "ds"
+    _run_killed_at("interaction", out, tmp_path)
+    split = out / "train"
+    assert sorted(p.name for p in split.iterdir()) == ["000000"] and not read_run_log(out)  # final folder, no log line yet
+    summary = oracle_collector(world, settings(2)).run(out, ["foam_brick", "tomato_soup_can"], progress=False)
+    records = read_run_log(out)
+    assert [r.index for r in records] == [0, 1] and [r.scene_id for r in records] == [0, 1]  # scene 0's record came from its folder
+    assert [p.name for p in dataset_scenes(out)] == ["000000", "000001"] and summary.scenes == 2
+    assert records[0].interaction is None and records[0].saved_images == dataset_stats(out).images - records[1].saved_images
 
 
 def test_failing_initialization_calls_for_a_human_and_saves_nothing(world, tmp_path):

@@ -13,16 +13,25 @@ dataset. For each scene:
    human intervention, counted as the paper counts them) and the robot tries
    again, up to a limit;
 3. the camera sweeps the way points (:class:`~selfpose.collect.waypoints.ViewPolicy`)
-   while every object is tracked; a frame is saved, with masks rendered from
-   the self-made labels, only when every object's pose passed the gate after
-   SDF refinement;
-4. the robot pushes an object or grasps and places one, so the next scene is
+   while every object is tracked; the frames are buffered, not written;
+4. the scene is static, so every object has one pose in the base frame: scene
+   fusion (:mod:`selfpose.estimation.fusion`) takes every view whose gate passed
+   it, finds the views that agree, refines one pose against the depth of all of
+   them, and labels the object in every frame where that pose explains the
+   depth, frames the single-frame gate failed included; an object whose views
+   do not agree gets no label in the scene, and the run log says why. A frame
+   is saved, with masks rendered from the labels, when it holds a label
+   (``labels="per_frame"``: when every object's own pose passed the gate, the
+   loop before fusion);
+5. the robot pushes an object or grasps and places one, so the next scene is
    new (checked by whether the depth image changed).
 
 The pipeline sees the world only through ``interfaces.py``; ``on_frame`` lets a
 harness (a benchmark, a test) score every frame against the world's truth
-without the loop ever holding it. Every scene is written atomically (a killed
-run loses at most the scene in progress), and a run log (JSONL, one record per
+without the loop ever holding it; it is called for every tracked frame once its
+scene is decided. Every scene is written atomically with its run-log record
+inside it (a killed run loses at most the scene in progress, and a scene whose
+folder is final is never collected again), and a run log (JSONL, one record per
 scene) lets a new run resume where the last one stopped.
 """
 
@@ -41,12 +50,17 @@ from selfpose.collect.errors import CollectError
 from selfpose.collect.interaction import Interactor
 from selfpose.collect.tabletop import TabletopSettings, above_table, tabletop_centre
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
+from selfpose.data.bop import scene_name
 from selfpose.data.bop_writer import BopWriter
+from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
+from selfpose.estimation.sdf import cached_sdf
 from selfpose.estimation.tracking import PoseTracker, TrackedFrame, TrackSettings
 from selfpose.interfaces import Camera, Frame, Robot, Workspace
 
 RUN_LOG = "collect_log.jsonl"
+SCENE_RECORD = "collect_record.json"  # a finished scene's run-log record, inside its folder
+LABEL_MODES = ("fused", "per_frame")
 
 
 @dataclass(frozen=True)
@@ -90,11 +104,15 @@ class CollectSettings:
     aim_at_objects: bool = True  # look at (and sweep around) the middle of what stands on the table, not the workspace centre
     aim_min_offset_m: float = 0.02  # re-aim only when the objects' middle is this far from where the view looks
     tabletop: TabletopSettings = TabletopSettings()
+    labels: str = "fused"  # "fused": one pose per object per scene from every view (scene fusion); "per_frame": each frame alone
+    fusion: FusionSettings = FusionSettings()
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
             raise ValueError(f"--scenes must be at least 1, got {self.scenes}")
+        if self.labels not in LABEL_MODES:
+            raise ValueError(f"labels must be one of {', '.join(LABEL_MODES)}, got {self.labels!r}")
         if self.interaction not in ("push", "grasp", "alternate", "none"):
             raise ValueError(f"interaction must be push, grasp, alternate or none, got {self.interaction!r}")
 
@@ -118,6 +136,7 @@ class SceneRecord:
     interaction: dict | None = None
     error: str = ""
     failed_tries: list[dict[str, str]] = field(default_factory=list)  # per initialization that called for a person: object → reason
+    fusion: dict[str, dict] = field(default_factory=dict)  # per object: fused or not, why, candidates, inliers, spread, labelled frames
 
 
 @dataclass
@@ -159,6 +178,27 @@ def read_run_log(out: str | os.PathLike) -> list[SceneRecord]:
         except (json.JSONDecodeError, TypeError):
             continue
     return records
+
+
+def _recover_records(out: Path, writer: BopWriter) -> list[SceneRecord]:
+    """The run log's records, after appending those of finished scenes it lacks (a run killed between a scene's rename and its log line).
+
+    A scene's folder and its record become final together: the record is written into
+    the folder before the rename. Returns the records in scene order.
+    """
+    done = read_run_log(out)
+    logged = {r.scene_id for r in done if r.scene_id is not None}
+    for sid in writer.completed_scenes():
+        path = writer.split_dir / scene_name(sid) / SCENE_RECORD
+        if sid not in logged and path.is_file():
+            record = SceneRecord(**json.loads(path.read_text()))
+            _append_log(out, record)
+            done.append(record)
+    return sorted(done, key=lambda r: r.index)
+
+
+def _record_bytes(record: SceneRecord) -> bytes:
+    return json.dumps(asdict(record), default=_jsonable).encode()
 
 
 def _append_log(out: Path, record: SceneRecord) -> None:
@@ -208,7 +248,9 @@ class Collector:
         self.models = dict(models if models is not None else initializer.perception.models)
         self.tracker_factory = tracker_factory or (lambda seed: PoseTracker(initializer, settings.track, seed=seed))
         self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
-        self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object
+        self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object (its fused one once fused)
+        self._scene_fusion: SceneFusion | None = None
+        self._scene_start = 0.0
         self._centre = np.asarray(workspace.centre, dtype=np.float64)  # where this scene's views look
 
     def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True) -> CollectSummary:
@@ -231,7 +273,7 @@ class Collector:
         out.mkdir(parents=True, exist_ok=True)
         views = self._plan_views()
         writer = BopWriter(out, {n: self.models[n] for n in objects}, renderer=self.renderer)
-        done = read_run_log(out)
+        done = _recover_records(out, writer)
         summary = CollectSummary()
         for r in done:
             summary.add(r)
@@ -260,8 +302,8 @@ class Collector:
 
     def _scene(self, index: int, names: list[str], fresh: bool, views: list[ReachableView], writer: BopWriter, bar) -> SceneRecord:
         s = self.settings
-        t_start = time.perf_counter()
-        times = dict.fromkeys(("initialization", "tracking", "capture", "motion", "saving", "interaction"), 0.0)
+        t_start = self._scene_start = time.perf_counter()
+        times = dict.fromkeys(("initialization", "tracking", "fusion", "capture", "motion", "saving", "interaction"), 0.0)
         if fresh:
             self.workspace.clear()
             self.workspace.present(names=names, seed=s.seed * 7919 + index)
@@ -350,34 +392,59 @@ class Collector:
         record.skipped_views = len(self.settings.policy.sweep(self._centre)) - len(views)
         tracker = self.tracker_factory(self.settings.seed * 1009 + record.index)
         tracker.start(poses, frame.K, frame.T_base_cam)
+        swept: list[tuple[Frame, TrackedFrame]] = []
+        for k, view in enumerate(views):
+            bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
+            frame = self._look(view, times)
+            t0 = time.perf_counter()
+            tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame))
+            times["tracking"] += time.perf_counter() - t0
+            record.frames += 1
+            record.reinitializations += len(tracked.reinitialized)
+            self._remember(tracked.poses.values(), frame.T_base_cam)
+            swept.append((frame, tracked))
+        bar.set_description(f"scene {record.index}: fusing {len(swept)} views")
+        t0 = time.perf_counter()
+        labels = self._labels(names, swept, record, writer)
+        times["fusion"] = time.perf_counter() - t0
         scene_id = writer.next_scene_id()
         with writer.begin_scene(scene_id) as scene:
-            for k, view in enumerate(views):
-                bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
-                frame = self._look(view, times)
-                t0 = time.perf_counter()
-                tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame))
-                times["tracking"] += time.perf_counter() - t0
-                record.frames += 1
-                record.reinitializations += len(tracked.reinitialized)
-                self._remember(tracked.poses.values(), frame.T_base_cam)
-                save = tracked.all_accepted
-                if save:
-                    t0 = time.perf_counter()
-                    scene.add_image(frame.rgb, frame.depth, frame.K, frame.T_base_cam, [(n, tracked.poses[n].T_cam_obj) for n in names])
-                    times["saving"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for (frame, tracked), (T_base_cam, labelled) in zip(swept, labels):
+                if labelled:
+                    scene.add_image(frame.rgb, frame.depth, frame.K, T_base_cam, labelled)
                     record.saved_images += 1
-                    for n in names:
+                    for n, _ in labelled:
                         record.instances[n] = record.instances.get(n, 0) + 1
                 if self.on_frame is not None:
-                    self.on_frame(frame, tracked, save)
+                    self.on_frame(frame, tracked, bool(labelled))
+            times["saving"] += time.perf_counter() - t0
             if record.saved_images:
-                t0 = time.perf_counter()
-                scene.finish()
-                times["saving"] += time.perf_counter() - t0
                 record.scene_id = scene_id
+                times["total"] = time.perf_counter() - self._scene_start
+                scene.finish({SCENE_RECORD: _record_bytes(record)})
             else:
                 scene.abort()
+
+    def _labels(self, names: list[str], swept: list[tuple[Frame, TrackedFrame]], record: SceneRecord, writer: BopWriter) -> list[tuple[np.ndarray, list[tuple[str, np.ndarray]]]]:
+        """Per swept frame: the camera pose to store and its labels, (name, T_cam_obj), empty where the frame gets none."""
+        if self.settings.labels == "per_frame":
+            return [(f.T_base_cam, [(n, t.poses[n].T_cam_obj) for n in names] if t.all_accepted else []) for f, t in swept]
+        views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.accepted}) for f, t in swept]
+        result = self._fusion(writer)(views, names)
+        for n, o in result.objects.items():
+            record.fusion[n] = {"fused": o.fused, "reason": o.reason, "candidates": o.candidates, "inliers": len(o.inliers),
+                                "spread_deg": round(o.spread_deg, 1), "seen": o.seen, "labelled": len(o.explained) if o.fused else 0}
+            if o.fused:
+                self._verified[n] = o.T_base_obj  # what the interaction plans with
+        record.fusion["_times"] = {k: round(v, 3) for k, v in result.times.items()}
+        return [(result.T_base_cams[v], result.labels(v)) for v in range(len(views))]
+
+    def _fusion(self, writer: BopWriter) -> SceneFusion:
+        if self._scene_fusion is None:
+            sdf = getattr(self.initializer, "sdf", None) or (lambda name: cached_sdf(self.models[name]))
+            self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion)
+        return self._scene_fusion
 
     def _hints(self, names: list[str], frame: Frame) -> dict[str, np.ndarray] | None:
         """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing."""

@@ -380,9 +380,11 @@ class SceneWriter:
             out.append(label_gt_info(canvas, measured_mm, K, origin, writer.visibility_delta_mm))
         return out
 
-    def finish(self) -> Path:
+    def finish(self, extra: Mapping[str, bytes] | None = None) -> Path:
         """Write the scene's JSON files and rename its folder to ``<split>/<id>``; returns that folder.
 
+        ``extra`` maps file names to bytes written into the scene folder with them, so
+        they become final with the scene (the collection loop's record of the scene).
         Raises DatasetError for a scene without images (abort it instead), for a
         finished scene of the same id, and on a full disk (the scene is removed).
         """
@@ -396,6 +398,8 @@ class SceneWriter:
             atomic_write_bytes(self.tmp_dir / SCENE_CAMERA, json_bytes(self._camera))
             atomic_write_bytes(self.tmp_dir / SCENE_GT, json_bytes(self._gt))
             atomic_write_bytes(self.tmp_dir / SCENE_GT_INFO, json_bytes(self._gt_info))
+            for name, data in (extra or {}).items():
+                atomic_write_bytes(self.tmp_dir / name, data)
             os.replace(self.tmp_dir, self.final_dir)
         except OSError as e:
             self.abort()
