@@ -6,7 +6,10 @@ Parts (each can be skipped):
 
 - collection: ``--scenes`` scenes of the quick profile's objects with the
   curriculum and interactions; every saved instance is scored against the
-  oracle (ADD-S of the label, IoU of the saved visible mask with the true one);
+  oracle (ADD-S of the label, IoU of the saved visible mask with the true one),
+  beside the labels judging each frame alone would have saved on the same
+  frames (every object's tracked pose where all passed the gate); why fusion
+  refused objects, and its cost;
   yield per hour of wall time on this machine; interaction outcomes and
   interventions from the run log; per object, verified instances and how
   their scenes were initialized (detection or global);
@@ -60,6 +63,7 @@ def collection(args, perception, catalog, renderer) -> dict:
         shutil.rmtree(out)
     saved_truth: list[tuple[list[str], object]] = []  # per saved image, in order: (names, truth)
     tracked_errors: list[float] = []
+    per_frame = defaultdict(list)  # the labels the loop before fusion saved: every object's own pose, in frames where all passed
 
     with make_world(WorldConfig(seed=args.seed), catalog) as world, PoseInitializer(perception, InitSettings(), renderer=renderer) as init:
         def on_frame(frame, tracked, saved):
@@ -67,11 +71,14 @@ def collection(args, perception, catalog, renderer) -> dict:
             for n, p in tracked.poses.items():
                 if p.T_cam_obj is not None:
                     tracked_errors.append(match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m)
+            if tracked.all_accepted:
+                for n, p in tracked.poses.items():
+                    per_frame[n].append(match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m)
             if saved:
                 saved_truth.append((list(tracked.poses), truth))
 
         settings = CollectSettings(scenes=args.scenes, curriculum=Curriculum(), interaction=args.interaction, seed=args.seed,
-                                   policy=replace(DEFAULT_POLICY, frame_step_deg=args.frame_step))
+                                   policy=replace(DEFAULT_POLICY, frame_step_deg=args.frame_step), labels=args.labels)
         interactor = Interactor(world.robot, world.camera, world.workspace, perception.models) if args.interaction != "none" else None
         t0 = time.perf_counter()
         summary = Collector(world.robot, world.camera, world.workspace, init, interactor, settings, on_frame=on_frame).run(out, list(perception.classes))
@@ -120,6 +127,11 @@ def collection(args, perception, catalog, renderer) -> dict:
                            "over_2cm": round(float((np.array(v) > 0.02).mean()), 3), "by_initialization": dict(methods[n])}
                        for n, v in sorted(per_object.items())},
         "objects_without_labels": sorted(set(perception.classes) - set(per_object)),
+        "per_frame_labels": _label_figures(per_frame),  # what the loop would have saved judging each frame alone
+        "fusion": {"refused": dict(Counter(f"{n}: {v['reason'].split(':')[0].split('(')[0].strip()}" for r in records for n, v in r.fusion.items()
+                                           if not n.startswith("_") and not v["fused"])),
+                   "s_per_scene_median": round(float(np.median([r.times.get("fusion", 0.0) for r in records if r.frames])), 3) if records else None,
+                   "share_of_collection": round(sum(r.times.get("fusion", 0.0) for r in records) / max(sum(r.times.get("total", 0.0) for r in records), 1e-9), 4)},
         "interactions": {
             kind: {"tries": sum(1 for i in inter if i["kind"] == kind),
                    "success": sum(1 for i in inter if i["kind"] == kind and i["success"]),
@@ -130,9 +142,23 @@ def collection(args, perception, catalog, renderer) -> dict:
         "grasp_fallbacks_to_push": dict(Counter(i.get("grasp_failed") for i in inter if i.get("grasp_failed"))),
         "plan_s_median": round(float(np.median([i["plan_s"] for i in inter if i.get("plan_s")])), 3) if any(i.get("plan_s") for i in inter) else None,
         "interventions_per_100_scenes": round(100 * summary.interventions / max(summary.scenes, 1), 1),
-        "time_shares": {k: round(sum(r.times.get(k, 0.0) for r in records), 1) for k in ("initialization", "tracking", "capture", "motion", "saving", "interaction", "total")},
+        "time_shares": {k: round(sum(r.times.get(k, 0.0) for r in records), 1) for k in ("initialization", "tracking", "fusion", "capture", "motion", "saving", "interaction", "total")},
     }
     return result
+
+
+def _label_figures(errors_by_object: dict[str, list[float]]) -> dict:
+    """Label accuracy (ADD-S against the truth) of labels given per object: all of them and per object."""
+    every = np.array([e for v in errors_by_object.values() for e in v])
+    if not len(every):
+        return {}
+
+    def figures(v):
+        v = np.asarray(v)
+        return {"instances": len(v), "add_s_median_mm": round(float(np.median(v)) * 1000, 2), "under_1cm": round(float((v < 0.01).mean()), 4),
+                "over_2cm": round(float((v > 0.02).mean()), 4)}
+
+    return {**figures(every), "per_object": {n: figures(v) for n, v in sorted(errors_by_object.items())}}
 
 
 def _true_start(world, perception, names, frame) -> list[ObjectPose]:
@@ -202,6 +228,7 @@ def main() -> None:
     ap.add_argument("--frame-step", type=float, default=DEFAULT_POLICY.frame_step_deg)
     ap.add_argument("--drift-frames", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--labels", default="fused", choices=["fused", "per_frame"], help="the collection's labels: scene fusion or each frame alone")
     ap.add_argument("--resume", action="store_true", help="keep --out and resume the collection in it")
     ap.add_argument("--no-collection", action="store_true")
     ap.add_argument("--no-tracking", action="store_true")

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from selfpose.estimation.evaluation import GateSettings, evaluate_pose
+from selfpose.estimation.evaluation import GateSettings, Verdict, evaluate_pose
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, smooth_rotations
 from selfpose.estimation.refine import RefineSettings, object_points, refine_points, refine_pose
 from selfpose.estimation.sdf import cached_sdf
@@ -24,7 +24,7 @@ from selfpose.perception.depth_codebook import build_depth_codebook
 from selfpose.perception.models import load_autoencoder
 from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera
 from selfpose.perception.rotation_grid import RotationGrid
-from selfpose.rotations import axis_angle, rot_x
+from selfpose.rotations import axis_angle, rot_x, rot_y
 from selfpose.train.autoencoder import train_autoencoder
 from selfpose.train.profiles import AutoencoderTraining
 
@@ -420,6 +420,23 @@ def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_wi
     assert better_candidate(pose(True, 0.0035), carried := pose(True, 0.004)) is carried  # within the margin: the carried stays
     assert better_candidate(filtered := pose(True, 0.002), pose(True, 0.004)) is filtered  # clearly better depth: the filter's
     assert better_candidate(filtered := pose(False, 0.002), pose(False, 0.004)) is filtered  # both failed: the filter's counts
+
+
+def test_a_pose_initialized_inside_a_tracked_neighbour_is_rejected(renderer, objects, perception):
+    """A re-initialization sees the tracked objects: the can's right pose fails when a verified box is said to stand where it is."""
+    from selfpose.estimation.initialization import ObjectPose
+
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.02, 0.01, 0.5])
+    rgb, depth, (m_can,) = _frame(renderer, [(objects["tomato_soup_can"][0], T_can)])
+    init = _initializer(perception, renderer, max_attempts=1)
+    init.detector = _stub(perception, {"tomato_soup_can": m_can}, depth)
+    (alone,) = init(rgb, depth, K, ["tomato_soup_can"])
+    assert alone.accepted, alone.verdict.reason
+    # the box lies flat right behind the can (its 7 cm side along the view), its front face 1 cm behind the can's axis:
+    # the can stays in view, its back sits up to 2.4 cm deep inside the box
+    box = ObjectPose("cracker_box", _pose(rot_y(np.pi / 2), T_can[:3, 3] + [0.0, 0.0, 0.045]), Verdict(True, 0.9, 0.001, 500))
+    (inside,) = init(rgb, depth, K, ["tomato_soup_can"], fixed={"cracker_box": box})
+    assert not inside.accepted and inside.verdict.reason.startswith("intersects cracker_box"), inside.verdict.reason
 
 
 def test_an_object_without_a_segmentation_class_is_found_from_a_hint_and_vouched_for_by_depth(renderer, objects, perception):

@@ -133,6 +133,7 @@ class PoseInitializer:
         progress: Callable[[str, str], None] | None = None,
         hints: Mapping[str, np.ndarray] | None = None,
         settings: InitSettings | None = None,
+        fixed: Mapping[str, ObjectPose] | None = None,
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
@@ -143,12 +144,18 @@ class PoseInitializer:
         collection loop's single-object scenes: everything above the table); a hint
         stands in where the segmentation finds nothing of the object. ``settings``
         overrides the initializer's attempts and time budget for this call (a tracker's smaller budget).
+        ``fixed`` maps other objects on the table to poses already verified in this frame (a
+        tracker's objects while it initializes the lost ones): they are rendered with the
+        estimates, so they explain occlusion, and a new pose that sits inside one of them fails.
         """
         rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
         results = {n: ObjectPose(n, None, Verdict.failed("not estimated")) for n in names}
         if not names:
             return []
+        for n, p in (fixed or {}).items():
+            if n not in results and p.T_cam_obj is not None and p.accepted:
+                results[n] = p
         if not (depth > 0).any():
             for r in results.values():
                 r.verdict = Verdict.failed("the depth image has no valid pixel")

@@ -23,12 +23,14 @@ pose ``T_base_cam`` from forward kinematics:
    that jumps to another mode (a look-alike view, a weak network) cannot throw
    away a pose the depth confirmed;
 5. an object whose evaluation failed ``lost_after`` frames in a row is
-   initialized again from the current frame (tracking recovers from loss
-   instead of drifting); one that stays lost is tried after twice, four and
+   initialized again from the current frame, the tracked objects rendered
+   beside it and a pose inside one of them rejected (tracking recovers from
+   loss instead of drifting); one that stays lost is tried after twice, four and
    eight times as many frames, so a hidden object does not stall the sweep.
 
-The frame is worth saving when every object's pose passed the gate
-(:attr:`TrackedFrame.all_accepted`). ``filter_step=False`` tracks by forward
+Judged alone, a frame is worth saving when every object's pose passed the gate
+(:attr:`TrackedFrame.all_accepted`); the collection loop fuses the frames of a
+scene instead (:mod:`selfpose.estimation.fusion`). ``filter_step=False`` tracks by forward
 kinematics alone (the motion update, no image), to measure what the filter adds.
 """
 
@@ -234,7 +236,8 @@ class PoseTracker:
             return
         t0 = time.perf_counter()
         budget = replace(self.initializer.settings, max_attempts=self.settings.reinit_attempts, time_budget_s=self.settings.reinit_budget_s)
-        fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget)
+        tracked = {n: r for n, r in results.items() if n not in lost and r.accepted}  # they explain occlusion; a new pose inside one fails
+        fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget, fixed=tracked)
         for p in fresh:
             old = self.tracks[p.name]
             self.tracks[p.name] = self._new_track(p, K, old.reinitializations + 1, old.T_base_obj)
