@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from selfpose.evaluate.heldout import PoseScores, score_poses, score_segmentation
+from selfpose.evaluate.perception import f1_difference
 from selfpose.evaluate.pose_metrics import MAX_THRESHOLD_M, accuracy_curve
 from selfpose.evaluate.results import Image, Plot, Section, Series, Table, write_section
 
@@ -74,9 +75,9 @@ def split_sets(parent, profile, models, train_scenes: Callable[[float], list[Pat
 
 def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say: Say = _quiet) -> Section:
     """Per-object F1 of each labelled set of networks on the held-out images; writes and returns the section."""
-    f1 = {}
+    f1, scores = {}, {}
     for label, perception in perceptions.items():
-        score = score_segmentation(perception, heldout)
+        score = scores[label] = score_segmentation(perception, heldout)
         f1[label] = {**score.f1(), "mean": score.mean_f1()}
         say(f"    F1 {label}: {f1[label]['mean']:.3f}")
     columns = list(f1)
@@ -88,15 +89,30 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
     shares = [_share_of(c) for c in columns]
     plot = Plot("Segmentation F1 against the share of real data", "% of the real training data", "F1",
                 [Series(n, [100 * s for s in shares], [f1[c][n] for c in columns]) for n in [*objects, "mean"]], y_range=(0.0, 1.0))
+    tables = [Table("F1 per object (the paper's on its real test set beside ours)", ["object", *columns, "paper synthetic", "paper +100% real"], rows)]
+    gains = {}
+    if "synthetic" in scores and len(columns) > 1:
+        for c in columns:
+            if c != "synthetic":
+                gains[c] = f1_difference(scores["synthetic"], scores[c])
+        names = [*objects, "mean"]
+        tables.append(Table(f"F1 gain over synthetic only, with its 95% interval (paired bootstrap over the {len(scores['synthetic'].per_image)} images)",
+                            ["object", *[f"{c} − synthetic" for c in gains]],
+                            [[n.upper() if n == "mean" else n, *[_interval(gains[c][n]) for c in gains]] for n in names]))
     section = Section(
         name="table1", title="Table I: segmentation F1 on the held-out scenes", order=20,
         text=["Per-pixel F1 per object on the held-out images (oracle truth), for the synthetic-only networks and for fine-tuning "
-              "from them with a share of the self-labelled training scenes. The paper: 60.8 → 88.7 mean over 20 objects."],
-        tables=[Table("F1 per object (the paper's on its real test set beside ours)", ["object", *columns, "paper synthetic", "paper +100% real"], rows)],
-        plots=[plot], figures={"f1": f1},
+              "from them with a share of the self-labelled training scenes. The paper: 60.8 → 88.7 mean over 20 objects.",
+              f"{len(next(iter(scores.values())).per_image)} held-out images; a gain whose interval holds 0 cannot be told from the noise of these images."],
+        tables=tables, plots=[plot], figures={"f1": f1, "gain": {c: {n: list(v) for n, v in g.items()} for c, g in gains.items()}},
     )
     write_section(run_dir, section)
     return section
+
+
+def _interval(d: tuple[float, float, float]) -> str:
+    point, lo, hi = d
+    return "n/a" if not np.isfinite(point) else f"{point:+.3f} [{lo:+.3f}, {hi:+.3f}]"
 
 
 def _share_of(label: str) -> float:

@@ -22,6 +22,7 @@ class SegmentationScore:
     tp: np.ndarray = field(default=None)  # type: ignore[assignment]
     fp: np.ndarray = field(default=None)  # type: ignore[assignment]
     fn: np.ndarray = field(default=None)  # type: ignore[assignment]
+    per_image: list[np.ndarray] = field(default_factory=list)  # (3, C + 1) tp, fp, fn of every image added, for intervals
 
     def __post_init__(self) -> None:
         n = len(self.classes) + 1
@@ -34,9 +35,11 @@ class SegmentationScore:
         n = len(self.classes) + 1
         conf = np.bincount(truth.ravel().astype(np.int64) * n + predicted.ravel().astype(np.int64), minlength=n * n).reshape(n, n)
         tp = np.diag(conf)
+        fp, fn = conf.sum(0) - tp, conf.sum(1) - tp
         self.tp += tp
-        self.fp += conf.sum(0) - tp
-        self.fn += conf.sum(1) - tp
+        self.fp += fp
+        self.fn += fn
+        self.per_image.append(np.stack([tp, fp, fn]))
 
     def f1(self) -> dict[str, float]:
         """Per-object F1 = 2TP / (2TP + FP + FN) over all accumulated pixels (objects that never appear: NaN)."""
@@ -49,6 +52,39 @@ class SegmentationScore:
     def mean_f1(self) -> float:
         vals = [v for v in self.f1().values() if np.isfinite(v)]
         return float(np.mean(vals)) if vals else float("nan")
+
+
+def _f1_of_counts(counts: np.ndarray) -> np.ndarray:
+    """Per-object F1 (…, C) from summed counts (…, 3, C + 1) (tp, fp, fn; index 0 background); NaN where an object never appears."""
+    tp, fp, fn = counts[..., 0, 1:], counts[..., 1, 1:], counts[..., 2, 1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(tp + fn > 0, 2 * tp / (2 * tp + fp + fn), np.nan)
+
+
+def f1_difference(base: SegmentationScore, other: SegmentationScore, samples: int = 2000, level: float = 0.95, seed: int = 0) -> dict[str, tuple[float, float, float]]:
+    """F1 of ``other`` minus F1 of ``base`` on the same images, per object and for the mean: (difference, low, high).
+
+    The interval is a paired percentile bootstrap over images (``samples`` resamples at
+    confidence ``level``): the same resampled images score both networks, so what two
+    networks share (a hard image) cancels. The mean is over the objects that appear.
+    """
+    if len(base.per_image) != len(other.per_image) or not base.per_image:
+        raise ValueError(f"both scores need the same images, got {len(base.per_image)} and {len(other.per_image)}")
+    a, b = np.stack(base.per_image), np.stack(other.per_image)  # (N, 3, C + 1)
+    idx = np.random.default_rng(seed).integers(0, len(a), (samples, len(a)))
+    fa, fb = _f1_of_counts(a[idx].sum(1)), _f1_of_counts(b[idx].sum(1))  # (S, C)
+    d = fb - fa
+    point = _f1_of_counts(b.sum(0)) - _f1_of_counts(a.sum(0))
+    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
+    out = {}
+    for i, name in enumerate(base.classes):
+        lo, hi = np.nanpercentile(d[:, i], q) if np.isfinite(d[:, i]).any() else (np.nan, np.nan)
+        out[name] = (float(point[i]), float(lo), float(hi))
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(d, axis=1)
+    lo, hi = np.nanpercentile(mean, q)
+    out["mean"] = (float(np.nanmean(point)), float(lo), float(hi))
+    return out
 
 
 @dataclass(frozen=True)
