@@ -124,8 +124,14 @@ def test_the_experiments_write_every_table_with_its_rows_and_columns(tiny, rende
     assert all(len(set(ls)) == len(ls) and set(ls) <= {"cracker_box", "foam_brick"} for ls in labelled) and any(len(ls) == 2 for ls in labelled)
 
     t1 = table1(run, sets, heldout)
-    (f1,) = t1.tables
+    f1, gain = t1.tables
     assert f1.columns == ["object", "synthetic", "+100% real", "paper synthetic", "paper +100% real"]
+    # each gain with its interval over the images: "+0.012 [-0.030, +0.051]" (or n/a for an object never seen)
+    assert gain.columns == ["object", "+100% real − synthetic"] and [r[0] for r in gain.rows] == ["foam_brick", "cracker_box", "MEAN"]
+    for _, cell in gain.rows:
+        if cell != "n/a":
+            point, lo, hi = (float(x) for x in cell.replace("[", " ").replace("]", " ").replace(",", " ").split())
+            assert lo <= hi and -1 <= point <= 1
     assert [r[0] for r in f1.rows] == ["foam_brick", "cracker_box", "MEAN"]
     assert all(0.0 <= c <= 1.0 for r in f1.rows for c in r[1:] if c is not None) and f1.rows[0][3] == pytest.approx(0.122)
     assert f1.rows[-1][1] is not None and math.isfinite(f1.rows[-1][1])
