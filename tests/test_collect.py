@@ -81,6 +81,10 @@ def test_frames_the_single_frame_gate_failed_receive_fused_labels_whose_masks_ma
     if labels == "per_frame":
         assert summary.images == failed.count(False)
         return
+    # the ablation beside it: the same frames labelled as the loop before fusion did
+    ablation = oracle_collector(world, replace(settings(1), labels=labels), track_fail=("foam_brick",))
+    ablation.run(tmp_path / "fused", ["foam_brick"], progress=False, per_frame_out=tmp_path / "per_frame")
+    assert dataset_stats(tmp_path / "per_frame").images == failed.count(False) and dataset_stats(tmp_path / "fused").images == len(seen)
     assert summary.images == len(seen) == summary.instances["foam_brick"]
     (scene,) = dataset_scenes(tmp_path / "ds")
     gt = read_scene_gt(scene)

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -250,11 +251,17 @@ class Collector:
         self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
         self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object (its fused one once fused)
         self._scene_fusion: SceneFusion | None = None
+        self._ablation: BopWriter | None = None
         self._scene_start = 0.0
         self._centre = np.asarray(workspace.centre, dtype=np.float64)  # where this scene's views look
 
-    def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True) -> CollectSummary:
+    def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True,
+            per_frame_out: str | os.PathLike | None = None) -> CollectSummary:
         """Collect ``settings.scenes`` scenes into the BOP dataset ``out`` (resuming a run that stopped there).
+
+        ``per_frame_out``: a second BOP dataset of the same frames labelled as the loop
+        before fusion labelled them (a frame where every object's own pose passed the
+        gate, with those poses), written scene by scene beside ``out``: the ablation of fusion.
 
         Raises CollectError (one line) for settings the loop cannot run with (no
         objects, objects the networks do not know, no reachable way point); a full
@@ -273,6 +280,7 @@ class Collector:
         out.mkdir(parents=True, exist_ok=True)
         views = self._plan_views()
         writer = BopWriter(out, {n: self.models[n] for n in objects}, renderer=self.renderer)
+        self._ablation = BopWriter(per_frame_out, {n: self.models[n] for n in objects}, renderer=self.renderer) if per_frame_out is not None else None
         done = _recover_records(out, writer)
         summary = CollectSummary()
         for r in done:
@@ -408,6 +416,10 @@ class Collector:
         labels = self._labels(names, swept, record, writer)
         times["fusion"] = time.perf_counter() - t0
         scene_id = writer.next_scene_id()
+        if self._ablation is not None:
+            t0 = time.perf_counter()
+            self._write_per_frame(record.index, names, swept)
+            times["saving"] += time.perf_counter() - t0
         with writer.begin_scene(scene_id) as scene:
             t0 = time.perf_counter()
             for (frame, tracked), (T_base_cam, labelled) in zip(swept, labels):
@@ -423,6 +435,23 @@ class Collector:
                 record.scene_id = scene_id
                 times["total"] = time.perf_counter() - self._scene_start
                 scene.finish({SCENE_RECORD: _record_bytes(record)})
+            else:
+                scene.abort()
+
+    def _write_per_frame(self, scene_id: int, names: list[str], swept: list[tuple[Frame, TrackedFrame]]) -> None:
+        """The ablation's scene ``scene_id`` (the run's scene index): the frames every object's own pose passed, with those poses.
+
+        A scene of a run killed before its main scene was final is written again.
+        """
+        path = self._ablation.split_dir / scene_name(scene_id)
+        if path.is_dir():  # written before the run was killed, while its main scene was not
+            shutil.rmtree(path)
+        with self._ablation.begin_scene(scene_id) as scene:
+            for frame, tracked in swept:
+                if tracked.all_accepted:
+                    scene.add_image(frame.rgb, frame.depth, frame.K, frame.T_base_cam, [(n, tracked.poses[n].T_cam_obj) for n in names])
+            if scene.image_count:
+                scene.finish()
             else:
                 scene.abort()
 

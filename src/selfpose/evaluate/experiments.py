@@ -73,6 +73,9 @@ def split_sets(parent, profile, models, train_scenes: Callable[[float], list[Pat
 
 # -- Table I ---------------------------------------------------------------------------------------
 
+PER_FRAME_LABEL = "+100% real, per-frame labels"  # Table I's ablation column: the same frames, each labelled alone (no scene fusion)
+
+
 def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say: Say = _quiet) -> Section:
     """Per-object F1 of each labelled set of networks on the held-out images; writes and returns the section."""
     f1, scores = {}, {}
@@ -86,9 +89,10 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
     rows = [[n, *[f1[c][n] for c in columns], *[None if p[k] is None else p[k] / 100 for k in (0, 1)]] for n, p in zip(objects, paper)]
     known = [p for p in paper if p[0] is not None]
     rows.append(["MEAN", *[f1[c]["mean"] for c in columns], *[float(np.mean([p[k] for p in known])) / 100 if known else None for k in (0, 1)]])
-    shares = [_share_of(c) for c in columns]
+    along = [c for c in columns if c != PER_FRAME_LABEL]  # the ablation is no share of the data
+    shares = [_share_of(c) for c in along]
     plot = Plot("Segmentation F1 against the share of real data", "% of the real training data", "F1",
-                [Series(n, [100 * s for s in shares], [f1[c][n] for c in columns]) for n in [*objects, "mean"]], y_range=(0.0, 1.0))
+                [Series(n, [100 * s for s in shares], [f1[c][n] for c in along]) for n in [*objects, "mean"]], y_range=(0.0, 1.0))
     tables = [Table("F1 per object (the paper's on its real test set beside ours)", ["object", *columns, "paper synthetic", "paper +100% real"], rows)]
     gains = {}
     if "synthetic" in scores and len(columns) > 1:
@@ -102,7 +106,9 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
     section = Section(
         name="table1", title="Table I: segmentation F1 on the held-out scenes", order=20,
         text=["Per-pixel F1 per object on the held-out images (oracle truth), for the synthetic-only networks and for fine-tuning "
-              "from them with a share of the self-labelled training scenes. The paper: 60.8 → 88.7 mean over 20 objects.",
+              "from them with a share of the self-labelled training scenes (labels from scene fusion). The paper: 60.8 → 88.7 mean over 20 objects.",
+              *([f"The column '{PER_FRAME_LABEL}' is the ablation: the same collected frames, labelled as the loop before scene fusion labelled "
+                 "them (a frame where every object's own pose passed the single-frame gate)."] if PER_FRAME_LABEL in f1 else []),
               f"{len(next(iter(scores.values())).per_image)} held-out images; a gain whose interval holds 0 cannot be told from the noise of these images."],
         tables=tables, plots=[plot], figures={"f1": f1, "gain": {c: {n: list(v) for n, v in g.items()} for c, g in gains.items()}},
     )

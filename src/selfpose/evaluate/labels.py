@@ -41,8 +41,19 @@ def label_errors(root: Path, catalog) -> dict[str, list[float]] | None:
     return dict(out)
 
 
-def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run_dir: Path | None = None) -> Section:
-    """Yield and accuracy of the collected labels, per object, over every round's dataset (with a contact sheet under ``run_dir``)."""
+def _accuracy_rows(errors: dict[str, list[float]]) -> list[list]:
+    every = np.array([x for v in errors.values() for x in v])
+    rows = [[n, len(v), 1000 * float(np.median(v)), float((np.array(v) < 0.01).mean()), float((np.array(v) > 0.02).mean())] for n, v in sorted(errors.items())]
+    if len(every):
+        rows.append(["all", len(every), 1000 * float(np.median(every)), float((every < 0.01).mean()), float((every > 0.02).mean())])
+    return rows
+
+
+def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run_dir: Path | None = None, per_frame: Sequence[Path] = ()) -> Section:
+    """Yield and accuracy of the collected labels, per object, over every round's dataset (with a contact sheet under ``run_dir``).
+
+    ``per_frame``: the ablation's datasets (the same frames, each labelled alone), scored beside them.
+    """
     errors: dict[str, list[float]] = defaultdict(list)
     unscored, images, instances, collect_s = [], 0, 0, 0.0
     for r, root in enumerate(roots, start=1):
@@ -59,9 +70,12 @@ def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run
         for n, v in e.items():
             errors[n].extend(v)
     every = np.array([x for v in errors.values() for x in v])
-    rows = [[n, len(v), 1000 * float(np.median(v)), float((np.array(v) < 0.01).mean()), float((np.array(v) > 0.02).mean())] for n, v in sorted(errors.items())]
-    if len(every):
-        rows.append(["all", len(every), 1000 * float(np.median(every)), float((every < 0.01).mean()), float((every > 0.02).mean())])
+    rows = _accuracy_rows(errors)
+    ablation: dict[str, list[float]] = defaultdict(list)
+    for root in per_frame:
+        if (Path(root) / "objects.json").is_file():
+            for n, v in (label_errors(root, catalog) or {}).items():
+                ablation[n].extend(v)
     per_hour = images / collect_s * 3600 if collect_s else float("nan")
     text = [f"{images} images and {instances} instances collected in {collect_s / 60:.1f} min of collection: {per_hour:.0f} images per hour on this machine "
             "(the paper: about 545 per robot hour). Every saved label is scored against the world's truth of its frame (ADD-S)."]
@@ -81,7 +95,10 @@ def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run
                 sheets.append(Image(rel, f"round {r}: saved frames with their self-made labels' outlines"))
     return Section(
         name="labels", title="The self-made labels", order=10, text=text, images=sheets,
-        tables=[Table("Label accuracy against the truth", ["object", "labels", "ADD-S median (mm)", "share < 1 cm", "share > 2 cm"], rows)],
+        tables=[Table("Label accuracy against the truth (scene fusion)", ["object", "labels", "ADD-S median (mm)", "share < 1 cm", "share > 2 cm"], rows)]
+        + ([Table("The ablation: the same frames, each labelled alone (a frame where every object's own pose passed the gate)",
+                  ["object", "labels", "ADD-S median (mm)", "share < 1 cm", "share > 2 cm"], _accuracy_rows(ablation))] if ablation else []),
         figures={"images": images, "instances": instances, "collect_s": collect_s, "images_per_hour": per_hour,
-                 "add_s_median_mm": 1000 * float(np.median(every)) if len(every) else None},
+                 "add_s_median_mm": 1000 * float(np.median(every)) if len(every) else None,
+                 "over_2cm": float((every > 0.02).mean()) if len(every) else None},
     )

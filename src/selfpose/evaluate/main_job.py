@@ -154,6 +154,14 @@ class MainJob:
     def round_set_name(self, r: int) -> str:
         return f"{self.profile.name}-r{r}"
 
+    def ablation_root(self, r: int) -> Path:
+        """The same frames of round ``r`` labelled as the loop before scene fusion did (each frame alone)."""
+        return self.out / "data" / f"round{r}-per-frame"
+
+    @property
+    def ablation_set_name(self) -> str:
+        return f"{self.profile.name}-r{self.settings.rounds}-per-frame"
+
     def train_scenes(self, share: float, rounds: int | None = None) -> list[Path]:
         """The first ⌈share · n⌉ of every round's collected scenes (up to ``rounds``) in a fixed shuffled order."""
         from selfpose.data.bop import dataset_scenes
@@ -202,6 +210,7 @@ class MainJob:
             ]
         steps += [
             ("splits", f"fine-tuning on {', '.join(f'{round(100 * x)}%' for x in s.shares)} of the real data", self._splits),
+            ("ablation", "the ablation of scene fusion: fine-tuning on the same frames labelled each alone", self._ablation),
             ("table1", "Table I: segmentation F1 per object", self._table1),
             ("gap", "the sim-to-real gap: synthetic test scenes against the cell", self._gap),
             ("poses", "the pose figure: ADD / ADD-S AUC against real data and particles", self._poses),
@@ -230,7 +239,7 @@ class MainJob:
         """One experiment with what it needs before it (the rounds, and the splits for Table I and the pose figure)."""
         if experiment not in EXPERIMENTS:
             raise ValueError(f"unknown experiment {experiment!r}; choose one of {', '.join(EXPERIMENTS)}")
-        needs = {"splits"} if experiment in ("table1", "poses") else set()
+        needs = {"splits", "ablation"} if experiment == "table1" else {"splits"} if experiment == "poses" else set()
         self.run(only=lambda n: n in BASE_STAGES or n.split("-")[0] in ROUND_STAGES or n in needs or n == experiment)
 
     def _newest_name(self, r: int) -> str:
@@ -267,20 +276,25 @@ class MainJob:
         seed = self.settings.seed + 1000 * r
         settings = CollectSettings(scenes=self.settings.scenes_per_round, curriculum=Curriculum(single_object_scenes=len(names) if r == 1 else 0),
                                    policy=replace(DEFAULT_POLICY, frame_step_deg=self.settings.frame_step_deg), seed=seed)
-        truth_log = self.round_root(r) / "truth.jsonl"
+        truth_log, ablation_log = self.round_root(r) / "truth.jsonl", self.ablation_root(r) / "truth.jsonl"
         _trim_truth_log(truth_log, self.round_root(r))
+        _trim_truth_log(ablation_log, self.ablation_root(r))
         with make_world(self.world_config(seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
             def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
-                if saved:
-                    truth = world.oracle.truth(frame)
-                    rec = {n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}
-                    with truth_log.open("a") as f:
-                        f.write(json.dumps(rec) + "\n")
+                if not (saved or tracked.all_accepted):
+                    return
+                truth = world.oracle.truth(frame)
+                line = json.dumps({n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}) + "\n"
+                for log, kept in ((truth_log, saved), (ablation_log, tracked.all_accepted)):  # fused labels; the per-frame ablation's
+                    if kept:
+                        with log.open("a") as f:
+                            f.write(line)
 
             self.round_root(r).mkdir(parents=True, exist_ok=True)
+            self.ablation_root(r).mkdir(parents=True, exist_ok=True)
             interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=self.cache_dir)
             summary = Collector(world.robot, world.camera, world.workspace, init, interactor, settings, on_frame=on_frame).run(
-                self.round_root(r), names, progress=self.progress)
+                self.round_root(r), names, progress=self.progress, per_frame_out=self.ablation_root(r))
         self.say(f"    {summary.scenes} scenes, {summary.images} images, {sum(summary.instances.values())} instances, "
                  f"{summary.interventions} interventions")
 
@@ -367,11 +381,30 @@ class MainJob:
             if 0 < share < 1:
                 finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress)
 
-    def labelled_sets(self) -> dict[str, object]:
-        """The loaded networks of Table I's columns, by column label (synthetic, +p% real)."""
-        from selfpose.evaluate.experiments import split_label
+    def _ablation(self) -> None:
+        from selfpose.data.bop import dataset_scenes
+        from selfpose.train.finetune import finetune_perception
+        from selfpose.train.registry import get_set
 
-        return {split_label(share): self.perception(name) for share, name in self._share_sets().items()}
+        scenes = [p for r in range(1, self.settings.rounds + 1) if (self.ablation_root(r) / "objects.json").is_file() for p in dataset_scenes(self.ablation_root(r))]
+        if not scenes:
+            self.say("    no frame passed the gate for every object: nothing to fine-tune the ablation on")
+            return
+        parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
+        models = {n: self.catalog.get(n) for n in self.profile.objects}
+        finetune_perception(parent, self.profile, models, scenes, self.ablation_set_name, cache_dir=self.cache_dir, progress=self.progress)
+
+    def labelled_sets(self) -> dict[str, object]:
+        """The loaded networks of Table I's columns, by column label (synthetic, +p% real, and the per-frame ablation once fine-tuned)."""
+        from selfpose.evaluate.experiments import PER_FRAME_LABEL, split_label
+        from selfpose.train.registry import RegistryError, get_set
+
+        sets = {split_label(share): self.perception(name) for share, name in self._share_sets().items()}
+        try:
+            get_set(self.ablation_set_name, self.cache_dir)
+        except RegistryError:
+            return sets
+        return {**sets, PER_FRAME_LABEL: self.perception(self.ablation_set_name)}
 
     def _table1(self) -> None:
         from selfpose.evaluate.experiments import table1
@@ -437,7 +470,9 @@ class MainJob:
     def _labels(self) -> None:
         from selfpose.evaluate.labels import labels_section
 
-        write_section(self.out, labels_section([self.round_root(r) for r in range(1, self.settings.rounds + 1)], self.catalog, self.state.stages, self.out))
+        rounds = range(1, self.settings.rounds + 1)
+        write_section(self.out, labels_section([self.round_root(r) for r in rounds], self.catalog, self.state.stages, self.out,
+                                               per_frame=[self.ablation_root(r) for r in rounds]))
 
     def _report(self) -> None:
         from selfpose.evaluate.report import write_report
