@@ -54,10 +54,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from selfpose.estimation.evaluation import depth_agreement
-from selfpose.estimation.refine import object_points
-from selfpose.geometry import invert, make_transform
+from selfpose.estimation.refine import apply_twist, damped_steps, huber, huber_weights, object_points
+from selfpose.geometry import invert
 from selfpose.objects.model import ObjectModel
-from selfpose.rotations import matrix_to_rotvec, rotvec_to_matrix
+from selfpose.rotations import matrix_to_rotvec
 
 
 @dataclass(frozen=True)
@@ -333,7 +333,7 @@ def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, n
         return {v: _log(invert(T_fk[v]) @ T_cam[v]) for v in cams}
 
     def energy(res, offsets):
-        data = sum(float(_huber(r, c).sum()) for r, _, _ in res.values())
+        data = sum(float(huber(r, c).sum()) for r, _, _ in res.values())
         return data + 0.5 * sum(float(((prior * d) ** 2).sum()) for d in offsets.values())
 
     res, offsets = residuals(T_obj, T_cam), camera_offsets(T_cam)
@@ -347,7 +347,7 @@ def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, n
             nc = nb @ T_cam[v][:3, :3]  # and in the camera frame
             p = points[v, n]
             J = np.hstack([np.cross(nb, x), -nb, np.cross(p, nc), nc])  # (N, 12): ∂r/∂(ω_o, v_o, ω_v, v_v)
-            w = np.where(np.abs(r) <= c, 1.0, c / np.maximum(np.abs(r), 1e-12))
+            w = huber_weights(r, c)
             ix = np.r_[col[n]:col[n] + 6, col[v]:col[v] + 6]
             H[np.ix_(ix, ix)] += J.T @ (J * w[:, None])
             b[ix] += J.T @ (w * r)
@@ -356,42 +356,25 @@ def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, n
             H[k, k] += np.diag(prior**2)
             b[k] += prior**2 * d
         taken = False
-        for _ in range(8):
-            A = H + mu * np.diag(np.diag(H) + 1e-9)
-            try:
-                delta = -np.linalg.solve(A, b)
-            except np.linalg.LinAlgError:
-                mu *= 10
-                continue
-            T_obj_new = {n: _exp(delta[col[n]:col[n] + 6]) @ T_obj[n] for n in names}
+        for delta, mu_tried in damped_steps(H, b, mu):
+            T_obj_new = {n: apply_twist(delta[col[n]:col[n] + 6], T_obj[n]) for n in names}
             T_cam_new = list(T_cam)
             for v in cams:
-                T_cam_new[v] = T_cam[v] @ _exp(delta[col[v]:col[v] + 6])
+                T_cam_new[v] = T_cam[v] @ apply_twist(delta[col[v]:col[v] + 6], np.eye(4))
             res_new, off_new = residuals(T_obj_new, T_cam_new), camera_offsets(T_cam_new)
             E_new = energy(res_new, off_new)
             if E_new < E:
                 T_obj.update(T_obj_new)
                 T_cam[:] = T_cam_new
                 res, offsets, E = res_new, off_new, E_new
-                mu = max(mu / 3, 1e-7)
+                mu = max(mu_tried / 3, 1e-7)
                 taken = True
                 break
-            mu *= 10
         if not taken or np.abs(delta).sum() < 1e-7:
             break
     return E
 
 
-def _huber(r: np.ndarray, c: float) -> np.ndarray:
-    a = np.abs(r)
-    return np.where(a <= c, 0.5 * r * r, c * (a - 0.5 * c))
-
-
-def _exp(xi: np.ndarray) -> np.ndarray:
-    """exp((ω, v)) as a 4 × 4 transform: rotation by ω, then translation v (first order in v, as refine.py)."""
-    return make_transform(rotvec_to_matrix(xi[:3]), xi[3:])
-
-
 def _log(T: np.ndarray) -> np.ndarray:
-    """(ω, t) of a small transform: its rotation vector and translation (the inverse of :func:`_exp` to first order)."""
+    """(ω, t) of a small transform: its rotation vector and translation (the inverse of ``apply_twist(·, I)`` to first order)."""
     return np.concatenate([matrix_to_rotvec(T[:3, :3]), T[:3, 3]])

@@ -99,14 +99,26 @@ def refine_pose(sdf: SignedDistanceField, depth: np.ndarray, K: np.ndarray, pred
     return refine_points(sdf, pts, T, settings)
 
 
-def _huber_weights(r: np.ndarray, c: float) -> np.ndarray:
+def huber_weights(r: np.ndarray, c: float) -> np.ndarray:
+    """Iteratively-reweighted least squares weights of the Huber loss with corner ``c`` for residuals ``r``."""
     a = np.abs(r)
     return np.where(a <= c, 1.0, c / np.maximum(a, 1e-12))
 
 
-def _huber(r: np.ndarray, c: float) -> np.ndarray:
+def huber(r: np.ndarray, c: float) -> np.ndarray:
+    """The Huber loss of residuals ``r``: r²/2 within ``c``, linear beyond."""
     a = np.abs(r)
     return np.where(a <= c, 0.5 * r * r, c * (a - 0.5 * c))
+
+
+def damped_steps(H: np.ndarray, b: np.ndarray, mu: float, tries: int = 8):
+    """Levenberg–Marquardt's trial steps δ = −(H + μ·diag(H))⁻¹ b for μ, 10μ, 100μ, …: yields (δ, μ); take the first that lowers the energy."""
+    for _ in range(tries):
+        try:
+            yield -np.linalg.solve(H + mu * np.diag(np.diag(H) + 1e-9), b), mu
+        except np.linalg.LinAlgError:
+            pass
+        mu *= 10
 
 
 def refine_points(sdf: SignedDistanceField, points: np.ndarray, T_init: np.ndarray, settings: RefineSettings = RefineSettings(), t_prior: np.ndarray | None = None) -> RefineResult:
@@ -129,7 +141,7 @@ def refine_points(sdf: SignedDistanceField, points: np.ndarray, T_init: np.ndarr
         q = (p - T[:3, 3]) @ T[:3, :3]
         r, g = sdf.query(q)
         dt = T[:3, 3] - t_bar
-        return float(_huber(r, c).sum() + 0.5 * lam * dt @ dt), r, g
+        return float(huber(r, c).sum() + 0.5 * lam * dt @ dt), r, g
 
     E, r, g = energy(T)
     mu = 1e-3
@@ -139,7 +151,7 @@ def refine_points(sdf: SignedDistanceField, points: np.ndarray, T_init: np.ndarr
         it += 1
         n = g @ T[:3, :3].T  # gradients in the camera frame
         J = np.hstack([np.cross(n, p), -n])  # (N, 6): ∂r/∂(ω, v)
-        w = _huber_weights(r, c)
+        w = huber_weights(r, c)
         H = J.T @ (J * w[:, None])
         b = J.T @ (w * r)
         # translation prior: t' ≈ t + v + ω × t, so ∂t/∂(ω, v) = [−[t]×, I]
@@ -148,21 +160,14 @@ def refine_points(sdf: SignedDistanceField, points: np.ndarray, T_init: np.ndarr
         H += lam * Jt.T @ Jt
         b += lam * Jt.T @ (t - t_bar)
         step_taken = False
-        for _ in range(8):
-            A = H + mu * np.diag(np.diag(H) + 1e-9)
-            try:
-                delta = -np.linalg.solve(A, b)
-            except np.linalg.LinAlgError:
-                mu *= 10
-                continue
-            T_new = _apply(delta, T)
+        for delta, mu_tried in damped_steps(H, b, mu):
+            T_new = apply_twist(delta, T)
             E_new, r_new, g_new = energy(T_new)
             if E_new < E:
                 T, E, r, g = T_new, E_new, r_new, g_new
-                mu = max(mu / 3, 1e-7)
+                mu = max(mu_tried / 3, 1e-7)
                 step_taken = True
                 break
-            mu *= 10
         if not step_taken or np.abs(delta).sum() < settings.tolerance:
             converged = True
             break
@@ -174,7 +179,7 @@ def _skew(t: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def _apply(delta: np.ndarray, T: np.ndarray) -> np.ndarray:
+def apply_twist(delta: np.ndarray, T: np.ndarray) -> np.ndarray:
     """exp(δ)·T for δ = (ω, v): rotate the pose about the camera origin by ω, then translate by v (first order in v)."""
     R = rotvec_to_matrix(delta[:3])
     return make_transform(R @ T[:3, :3], R @ T[:3, 3] + delta[3:])
