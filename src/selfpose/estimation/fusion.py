@@ -29,10 +29,9 @@ does not fit views spread over 100° of azimuth; fusion uses that:
        E = Σ_v Σ_o Σ_i ρ(SDF_o(T_obj_base · T_base_cam^v · exp(δ_v) · p_i)) + ½ Σ_v ‖δ_v / σ‖² · c²
 
    (ρ Huber with corner c, p_i the view's depth points of the object, δ_v the
-   camera correction), Levenberg–Marquardt on SE(3) with the SDF's gradients,
-   as the single-frame refinement (:mod:`selfpose.estimation.refine`) but over
-   all views at once: a small factor graph solved in closed form per step
-   (docs/collection.md says why not gtsam, with the measurement);
+   camera correction): a factor graph, solved by gtsam's Levenberg–Marquardt
+   with the SDF's analytic gradients (:func:`solve_scene`; chosen over a
+   hand-written solver and scipy by measurement, docs/collection.md);
 4. **explanation**: every fused object rendered together in every view; in a
    view where an object is visible, its fused pose explains the view when its
    depth agrees (:func:`selfpose.estimation.evaluation.depth_agreement`).
@@ -50,14 +49,14 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 from scipy.spatial import cKDTree
 
 from selfpose.estimation.evaluation import depth_agreement
-from selfpose.estimation.refine import apply_twist, damped_steps, huber, huber_weights, object_points
+from selfpose.estimation.refine import object_points
 from selfpose.geometry import invert
 from selfpose.objects.model import ObjectModel
-from selfpose.rotations import matrix_to_rotvec
 
 
 @dataclass(frozen=True)
@@ -203,7 +202,7 @@ class SceneFusion:
         s = self.settings
         times = dict.fromkeys(("consensus", "refinement", "explanation"), 0.0)
         t0 = time.perf_counter()
-        objects = {n: self._consensus(n, views) for n in names}
+        objects = {n: self.vote(n, views) for n in names}
         times["consensus"] = time.perf_counter() - t0
         T_base_cams = [np.asarray(v.T_base_cam, dtype=np.float64).copy() for v in views]
         t0 = time.perf_counter()
@@ -217,7 +216,8 @@ class SceneFusion:
 
     # -- 1, 2: consensus and acceptance -------------------------------------------------------------
 
-    def _consensus(self, name: str, views: Sequence[SceneView]) -> FusedObject:
+    def vote(self, name: str, views: Sequence[SceneView]) -> FusedObject:
+        """Steps 1 and 2 for one object: the consensus of its candidates and whether it is accepted (a :class:`FusedObject` before refinement)."""
         s = self.settings
         idx = [i for i, v in enumerate(views) if name in v.candidates]
         if not idx:
@@ -239,7 +239,7 @@ class SceneFusion:
 
     # -- 3: the joint refinement --------------------------------------------------------------------
 
-    def _view_points(self, views, objects, T_base_cams) -> dict[tuple[int, str], np.ndarray]:
+    def view_points(self, views, objects, T_base_cams) -> dict[tuple[int, str], np.ndarray]:
         """Per (view, object) the camera-frame depth points (N, 3) of the object at its current fused pose (inlier views only)."""
         s = self.settings
         fused = [n for n, o in objects.items() if o.fused]
@@ -264,7 +264,7 @@ class SceneFusion:
         T_obj = {n: objects[n].T_base_obj.copy() for n in fused}
         T_fk = [T.copy() for T in T_base_cams]
         for _ in range(s.rounds):
-            pts = self._view_points(views, objects, T_base_cams)
+            pts = self.view_points(views, objects, T_base_cams)
             if not pts:
                 return
             cams = sorted({v for v, _ in pts})
@@ -305,76 +305,59 @@ class SceneFusion:
 
 def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, np.ndarray], T_cam: list[np.ndarray], T_fk: Sequence[np.ndarray],
                 cams: Sequence[int], sdf_of, settings: FusionSettings = FusionSettings()) -> float:
-    """Levenberg–Marquardt on E (module docstring) over the objects' ``T_obj`` (name → T_base_obj) and the cameras ``T_cam[v]`` for v in ``cams``; in place.
+    """The joint refinement as a factor graph (gtsam): the objects' ``T_obj`` (name → T_base_obj) and the cameras ``T_cam[v]`` for v in ``cams``; in place.
 
-    ``points[(v, name)]`` (N, 3) are camera-frame depth points of ``name`` in view v;
-    ``T_fk[v]`` the forward-kinematics camera pose the prior pulls toward; ``sdf_of(name)``
-    the object's field. Objects perturb on the left in the base frame, cameras on the
-    right in their own frame. Returns the final energy. A step is taken only if it lowers E.
+    ``points[(v, name)]`` (N, 3) are camera-frame depth points of ``name`` in view v; one
+    factor per (view, object) holds their SDF residuals (σ = the Huber corner, a Huber
+    M-estimator over the block) with analytic Jacobians; a prior factor holds each camera at
+    its forward-kinematics pose ``T_fk[v]`` (σ ``camera_sigma_rad``, ``camera_sigma_m``);
+    ``sdf_of(name)`` is the object's field. Levenberg–Marquardt, at most ``settings.iterations``
+    steps. Returns the final error of the graph. Measured against a hand-written
+    Levenberg–Marquardt and scipy's least_squares on the same problem: docs/collection.md.
     """
     s = settings
     names = sorted({n for _, n in points})
-    col = {n: 6 * i for i, n in enumerate(names)}
-    col.update({v: 6 * (len(names) + i) for i, v in enumerate(cams)})
-    size = 6 * (len(names) + len(cams))
-    c = s.huber_m
-    prior = np.array([c / s.camera_sigma_rad] * 3 + [c / s.camera_sigma_m] * 3)
-
-    def residuals(T_obj, T_cam):
-        out = {}
-        for (v, n), p in points.items():
-            x = p @ T_cam[v][:3, :3].T + T_cam[v][:3, 3]  # base frame
-            q = (x - T_obj[n][:3, 3]) @ T_obj[n][:3, :3]
-            r, g = sdf_of(n).query(q)
-            out[v, n] = (r, g, x)
-        return out
-
-    def camera_offsets(T_cam):
-        return {v: _log(invert(T_fk[v]) @ T_cam[v]) for v in cams}
-
-    def energy(res, offsets):
-        data = sum(float(huber(r, c).sum()) for r, _, _ in res.values())
-        return data + 0.5 * sum(float(((prior * d) ** 2).sum()) for d in offsets.values())
-
-    res, offsets = residuals(T_obj, T_cam), camera_offsets(T_cam)
-    E = energy(res, offsets)
-    mu = 1e-3
-    for _ in range(s.iterations):
-        H = np.zeros((size, size))
-        b = np.zeros(size)
-        for (v, n), (r, g, x) in res.items():
-            nb = g @ T_obj[n][:3, :3].T  # gradients in the base frame
-            nc = nb @ T_cam[v][:3, :3]  # and in the camera frame
-            p = points[v, n]
-            J = np.hstack([np.cross(nb, x), -nb, np.cross(p, nc), nc])  # (N, 12): ∂r/∂(ω_o, v_o, ω_v, v_v)
-            w = huber_weights(r, c)
-            ix = np.r_[col[n]:col[n] + 6, col[v]:col[v] + 6]
-            H[np.ix_(ix, ix)] += J.T @ (J * w[:, None])
-            b[ix] += J.T @ (w * r)
-        for v, d in offsets.items():
-            k = slice(col[v], col[v] + 6)
-            H[k, k] += np.diag(prior**2)
-            b[k] += prior**2 * d
-        taken = False
-        for delta, mu_tried in damped_steps(H, b, mu):
-            T_obj_new = {n: apply_twist(delta[col[n]:col[n] + 6], T_obj[n]) for n in names}
-            T_cam_new = list(T_cam)
-            for v in cams:
-                T_cam_new[v] = T_cam[v] @ apply_twist(delta[col[v]:col[v] + 6], np.eye(4))
-            res_new, off_new = residuals(T_obj_new, T_cam_new), camera_offsets(T_cam_new)
-            E_new = energy(res_new, off_new)
-            if E_new < E:
-                T_obj.update(T_obj_new)
-                T_cam[:] = T_cam_new
-                res, offsets, E = res_new, off_new, E_new
-                mu = max(mu_tried / 3, 1e-7)
-                taken = True
-                break
-        if not taken or np.abs(delta).sum() < 1e-7:
-            break
-    return E
+    okey = {n: gtsam.symbol("o", i) for i, n in enumerate(names)}
+    ckey = {v: gtsam.symbol("c", v) for v in cams}
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for n in names:
+        values.insert(okey[n], gtsam.Pose3(T_obj[n]))
+    prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([s.camera_sigma_rad] * 3 + [s.camera_sigma_m] * 3))
+    for v in cams:
+        values.insert(ckey[v], gtsam.Pose3(T_cam[v]))
+        graph.add(gtsam.PriorFactorPose3(ckey[v], gtsam.Pose3(T_fk[v]), prior))
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.0)
+    for (v, n), p in points.items():
+        noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(len(p), s.huber_m))
+        graph.add(gtsam.CustomFactor(noise, [okey[n], ckey[v]], _sdf_factor(np.asarray(p, dtype=np.float64), sdf_of(n))))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(s.iterations)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    for n in names:
+        T_obj[n] = result.atPose3(okey[n]).matrix()
+    for v in cams:
+        T_cam[v] = result.atPose3(ckey[v]).matrix()
+    return float(graph.error(result))
 
 
-def _log(T: np.ndarray) -> np.ndarray:
-    """(ω, t) of a small transform: its rotation vector and translation (the inverse of ``apply_twist(·, I)`` to first order)."""
-    return np.concatenate([matrix_to_rotvec(T[:3, :3]), T[:3, 3]])
+def _sdf_factor(p: np.ndarray, sdf):
+    """The error function of one (view, object) factor: the SDF at the view's points (N, 3) carried into the object's frame.
+
+    gtsam's Pose3 perturbs on the right, rotation first: for the object T_o·exp(ξ) the
+    point in its frame moves by q × ω − v, so ∂r/∂ω = g × q and ∂r/∂v = −g (g the SDF's
+    gradient there); for the camera T_c·exp(δ), with m the gradient in the camera frame,
+    ∂r/∂ω = p × m and ∂r/∂v = m.
+    """
+
+    def error(factor, values, H):
+        To = values.atPose3(factor.keys()[0]).matrix()
+        Tc = values.atPose3(factor.keys()[1]).matrix()
+        q = (p @ Tc[:3, :3].T + Tc[:3, 3] - To[:3, 3]) @ To[:3, :3]
+        r, g = sdf.query(q)
+        if H is not None:
+            m = g @ To[:3, :3].T @ Tc[:3, :3]
+            H[0] = np.hstack([np.cross(g, q), -g])
+            H[1] = np.hstack([np.cross(p, m), m])
+        return r
+
+    return error
