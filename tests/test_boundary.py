@@ -176,6 +176,26 @@ def test_the_oracle_and_the_world_factory_live_in_the_world():
     assert factory.make_world.__module__ == "selfpose.world.factory"
 
 
+#: what the simulated world may import from selfpose: the system's shared foundations, never the pipeline's stages
+WORLD_MAY_IMPORT = ("selfpose.world", "selfpose.interfaces", "selfpose.geometry", "selfpose.rotations", "selfpose.viewsphere", "selfpose.cache",
+                    "selfpose.objects", "selfpose.data.frame_files")
+
+
+def world_pipeline_imports(source: str, module: str) -> list[str]:
+    """Imports of pipeline stages (collect, estimation, perception, ...) by a world module: the world stands below the system."""
+    out = []
+    for mod, _, line in imported_modules(ast.parse(source), module):
+        if mod.startswith("selfpose") and not any(mod == m or mod.startswith(m + ".") for m in WORLD_MAY_IMPORT):
+            out.append(f"{module}:{line} imports {mod}")
+    return out
+
+
+def test_the_simulated_world_imports_no_pipeline_code():
+    bad = [v for path, module in all_modules() if role(module) == "world" for v in world_pipeline_imports(path.read_text(), module)]
+    assert not bad, "\n".join(bad)
+    assert world_pipeline_imports("from selfpose.collect.waypoints import DEFAULT_POLICY\n", "selfpose.world.tour")  # the check can fail
+
+
 # -- the checker can fail ----------------------------------------------------------------------
 
 @pytest.mark.parametrize("source", [

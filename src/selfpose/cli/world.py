@@ -61,7 +61,7 @@ def snapshot(
 
     _check(objects, out)
     result = take_snapshot(out, objects=objects, seed=seed, names=name or None, elevation_deg=elevation,
-                           azimuth_deg=azimuth, distance=distance, config=_config(seed, width, noiseless),
+                           azimuth_deg=azimuth, distance=distance, target_height_m=DEFAULT_POLICY.target_height_m, config=_config(seed, width, noiseless),
                            cache_dir=cache)
     typer.echo(f"objects: {', '.join(result.names)}")
     for kind, path in result.frames[0].items():
@@ -90,7 +90,7 @@ def tour(
     if count < 1:
         raise UserError(f"--count must be at least 1, got {count}")
     result = run_tour(out, objects=objects, seed=seed, names=name or None, count=count, elevation_deg=elevation,
-                      distance=distance, azimuth_range_deg=(azimuth_start, azimuth_end),
+                      distance=distance, target_height_m=DEFAULT_POLICY.target_height_m, azimuth_range_deg=(azimuth_start, azimuth_end),
                       config=_config(seed, width, noiseless), cache_dir=cache)
     typer.echo(f"objects: {', '.join(result.names)}")
     if result.skipped:

@@ -12,6 +12,7 @@ from PIL import Image, ImageDraw, ImageFont
 from selfpose.cache import atomic_write_bytes
 from selfpose.geometry import intrinsics, invert, look_at
 from selfpose.objects.model import ObjectModel
+from selfpose.viewsphere import sphere_direction
 
 BACKGROUND = (236, 236, 236)
 
@@ -30,8 +31,7 @@ def view_pose(model: ObjectModel, azimuth_deg: float, elevation_deg: float, fov_
     distance = 0.6 * model.diameter / np.tan(np.radians(fov_deg) / 2)
     az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
     centre = 0.5 * (model.vertices.max(0) + model.vertices.min(0)).astype(np.float64)
-    eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return invert(look_at(eye, centre, up=(0.0, 0.0, 1.0)))
+    return invert(look_at(centre + distance * sphere_direction(el, az), centre, up=(0.0, 0.0, 1.0)))
 
 
 def render_views(

@@ -14,6 +14,7 @@ from PIL import Image, ImageDraw, ImageFont
 from selfpose.geometry import intrinsics, invert, look_at, project, transform_points
 from selfpose.objects.model import ObjectModel
 from selfpose.render.renderer import Renderer
+from selfpose.viewsphere import sphere_direction
 
 
 @dataclass(frozen=True)
@@ -68,8 +69,7 @@ def glyph_sheet(model: ObjectModel, segments: np.ndarray, values: np.ndarray, ti
     with Renderer(near=max(distance - radius, 1e-3) / 2, far=2 * (distance + radius)) as renderer:
         for col, az_deg in enumerate(style.azimuths_deg):
             az = np.radians(az_deg)
-            eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-            T_cam_obj = invert(look_at(eye, centre))
+            T_cam_obj = invert(look_at(centre + distance * sphere_direction(el, az), centre))
             out = renderer.render(K, (size, size), [(model, T_cam_obj)])
             rgb = out.rgb.copy()
             rgb[out.mask == 0] = style.background

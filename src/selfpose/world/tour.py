@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from selfpose.collect.waypoints import DEFAULT_POLICY, ring_waypoints
 from selfpose.data.frame_files import depth_to_mm, write_K
 from selfpose.interfaces import Frame
+from selfpose.viewsphere import ring_waypoints
 from selfpose.world.config import WorldConfig
 from selfpose.world.errors import UnreachablePose, WorldError
 from selfpose.world.oracle import FrameTruth
@@ -170,14 +170,14 @@ def _write_json(path: Path, data) -> None:
     os.replace(tmp, path)
 
 
-def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: list[str] | None = None,
-             elevation_deg: float = DEFAULT_POLICY.elevation_deg, azimuth_deg: float = DEFAULT_POLICY.azimuth_deg,
-             distance: float = DEFAULT_POLICY.distance_m,
+def snapshot(out: str | os.PathLike, *, elevation_deg: float, azimuth_deg: float, distance: float, target_height_m: float,
+             objects: int = 5, seed: int = 0, names: list[str] | None = None,
              config: WorldConfig | None = None, catalog=None, cache_dir=None, progress: bool = True) -> TourResult:
     """Put out ``objects`` random objects (or ``names``) with ``seed``, take one frame, save it under ``out``.
 
-    The camera looks at the workspace centre (5 cm above the table) from
-    ``distance`` metres at ``elevation_deg`` and ``azimuth_deg`` (180 = from the robot's side).
+    The camera looks at the point ``target_height_m`` above the workspace centre from
+    ``distance`` metres at ``elevation_deg`` and ``azimuth_deg`` (180 = from the robot's side);
+    the command line passes the collection's standard view.
     """
     from tqdm import tqdm
 
@@ -187,7 +187,7 @@ def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
         with world:
             bar.update()
             bar.set_postfix_str("moving the camera")
-            target = DEFAULT_POLICY.target(world.workspace.centre)
+            target = np.asarray(world.workspace.centre, dtype=np.float64) + [0.0, 0.0, target_height_m]
             wp = ring_waypoints(target, math.radians(elevation_deg), distance, 1,
                                 azimuth_range=(math.radians(azimuth_deg), math.radians(azimuth_deg)))[0]
             world.robot.move_camera_look_at(wp.eye, wp.target, wp.up)
@@ -203,13 +203,13 @@ def snapshot(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
     return TourResult(out=out, frames=[paths], names=presented)
 
 
-def run_tour(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: list[str] | None = None,
-             count: int = 8, elevation_deg: float = DEFAULT_POLICY.elevation_deg, distance: float = DEFAULT_POLICY.distance_m,
-             azimuth_range_deg: tuple[float, float] = (90.0, 270.0), config: WorldConfig | None = None,
+def run_tour(out: str | os.PathLike, *, elevation_deg: float, distance: float, target_height_m: float,
+             objects: int = 5, seed: int = 0, names: list[str] | None = None,
+             count: int = 8, azimuth_range_deg: tuple[float, float] = (90.0, 270.0), config: WorldConfig | None = None,
              catalog=None, cache_dir=None, progress: bool = True) -> TourResult:
     """Put objects out, move the camera through a ring of ``count`` way points and save every frame.
 
-    The ring looks at the workspace centre (5 cm above the table) from
+    The ring looks at the point ``target_height_m`` above the workspace centre from
     ``distance`` metres at ``elevation_deg``; ``azimuth_range_deg`` is the arc
     (180 = on the robot's side; the Panda cannot reach the far side at 55° and 0.5 m).
     Unreachable way points are skipped and listed in the result. Writes
@@ -228,7 +228,7 @@ def run_tour(out: str | os.PathLike, objects: int = 5, seed: int = 0, names: lis
     result = TourResult(out=out, names=presented)
     records, overlays = [], []
     with world, bar:
-        target = DEFAULT_POLICY.target(world.workspace.centre)
+        target = np.asarray(world.workspace.centre, dtype=np.float64) + [0.0, 0.0, target_height_m]
         wps = ring_waypoints(target, math.radians(elevation_deg), distance, count,
                              azimuth_range=(math.radians(azimuth_range_deg[0]), math.radians(azimuth_range_deg[1])))
         for k, wp in enumerate(wps):
