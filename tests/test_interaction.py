@@ -152,7 +152,7 @@ def test_grasp_and_place_moves_an_isolated_brick_to_a_free_spot(cache):
         assert np.degrees(np.arccos(np.clip(up_now @ up_before, -1.0, 1.0))) < 10
         # turned about the vertical as planned (the brick's x axis follows the place pose's)
         assert np.degrees(rotation_angle(T_now[:3, :3], result.place_pose[:3, :3])) < 15
-        half = GraspPlaceSettings().half_extent_m
+        half = world.workspace.half_extent
         assert np.all(np.abs(T_now[:2, 3] - world.workspace.centre[:2]) <= np.asarray(half) + 0.03)
         assert robot.gripper_width() > 0.07  # let go
         assert result.returned and np.abs(robot.joint_positions() - q0).max() < 0.01  # back at the view pose

@@ -8,6 +8,8 @@ from selfpose.collect.tabletop import TabletopSettings, above_table, tabletop_ce
 from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch
 from selfpose.geometry import intrinsics, look_at
 
+HALF = (0.17, 0.24)  # the workspace area's half sizes (the simulated cell's)
+
 
 def _table_with_box(K, T_base_cam, size=(160, 120)):
     """A depth image of the plane z = 0 with a 6 cm box standing at (0.5, 0, 0): ray casting, metres."""
@@ -28,12 +30,12 @@ def test_above_table_finds_the_box_and_not_the_table():
     K = intrinsics(150.0, 150.0, 79.5, 59.5)
     T = look_at(np.array([0.5 - 0.29, 0.0, 0.41]), np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
     depth, top = _table_with_box(K, T)
-    mask = above_table(depth, K, T, [0.5, 0.0, 0.0])
+    mask = above_table(depth, K, T, [0.5, 0.0, 0.0], HALF)
     assert top.sum() > 50 and (mask == top).all()
     # holes and far-away things are not on the table; a box outside the area neither
-    assert not above_table(depth, K, T, [2.0, 0.0, 0.0]).any()
-    assert not above_table(np.zeros_like(depth), K, T, [0.5, 0.0, 0.0]).any()
-    assert not above_table(depth, K, T, [0.5, 0.0, 0.0], TabletopSettings(min_pixels=10_000)).any()
+    assert not above_table(depth, K, T, [2.0, 0.0, 0.0], HALF).any()
+    assert not above_table(np.zeros_like(depth), K, T, [0.5, 0.0, 0.0], HALF).any()
+    assert not above_table(depth, K, T, [0.5, 0.0, 0.0], HALF, TabletopSettings(min_pixels=10_000)).any()
 
 
 def test_depth_vouches_only_for_a_matching_silhouette_and_depth():
@@ -57,6 +59,6 @@ def test_the_middle_of_what_stands_on_the_table():
     K = intrinsics(150.0, 150.0, 79.5, 59.5)
     T = look_at(np.array([0.5 - 0.29, 0.0, 0.41]), np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
     depth, _ = _table_with_box(K, T)
-    middle = tabletop_centre(depth, K, T, [0.45, 0.05, 0.0])
+    middle = tabletop_centre(depth, K, T, [0.45, 0.05, 0.0], HALF)
     assert middle is not None and np.allclose(middle[:2], [0.5, 0.0], atol=0.02) and middle[2] == 0.0  # the box's top is what is seen
-    assert tabletop_centre(np.zeros_like(depth), K, T, [0.5, 0.0, 0.0]) is None
+    assert tabletop_centre(np.zeros_like(depth), K, T, [0.5, 0.0, 0.0], HALF) is None

@@ -238,3 +238,12 @@ class Workspace(ABC):
     @abstractmethod
     def centre(self) -> np.ndarray:
         """(3,) centre of the area where objects are put out, base frame, metres (on the table top)."""
+
+    @property
+    @abstractmethod
+    def half_extent(self) -> np.ndarray:
+        """(2,) x, y half sizes of that area, metres: the one definition of where the table's objects are.
+
+        The system's own regions follow from it (what stands on the table, where the
+        scene's change is judged, where a grasped object is put down), each with its margin.
+        """

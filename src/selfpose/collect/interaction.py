@@ -30,7 +30,7 @@ class InteractionSettings:
     push: PushSettings = PushSettings()
     planner: PlannerSettings = PlannerSettings()
     grasps_per_object: int = 100  # the paper's precomputed grasps
-    workspace_half_extent_m: tuple[float, float] = (0.25, 0.3)  # the area compared before and after
+    change_margin_m: float = 0.07  # the area compared before and after: the workspace area (Workspace.half_extent) and this
     max_object_height_m: float = 0.3
     fall_back_to_push: bool = True  # a grasp that cannot even start (no grasp, IK, plan) becomes a push
 
@@ -105,7 +105,8 @@ class Interactor:
         after = self._depth()
         changed = False
         if before is not None and after is not None:
-            mask = workspace_mask(before.depth, before.K, before.T_base_cam, self.workspace.centre, s.workspace_half_extent_m, s.max_object_height_m)
+            extent = tuple(np.asarray(self.workspace.half_extent, dtype=np.float64) + s.change_margin_m)
+            mask = workspace_mask(before.depth, before.K, before.T_base_cam, self.workspace.centre, extent, s.max_object_height_m)
             changed = scene_changed(before.depth, after.depth, mask)
         times["look"] += time.perf_counter() - t3
         times["total"] = time.perf_counter() - t0

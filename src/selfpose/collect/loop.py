@@ -379,7 +379,7 @@ class Collector:
     def _aim(self, frame: Frame, times: dict) -> Frame:
         """Look again from the standard view of the objects' own middle (found from depth), if it is off and reachable."""
         s = self.settings
-        middle = tabletop_centre(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, s.tabletop)
+        middle = tabletop_centre(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, s.tabletop)
         if middle is None or np.linalg.norm(middle[:2] - self._centre[:2]) < s.aim_min_offset_m:
             return frame
         view = reachable_views(self.robot, [s.policy.standard_view(middle)])[0]
@@ -479,7 +479,7 @@ class Collector:
         """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing."""
         if len(names) != 1 or not self.settings.single_object_hints:
             return None
-        return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.settings.tabletop)}
+        return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, self.settings.tabletop)}
 
     def _remember(self, poses, T_base_cam: np.ndarray) -> None:
         for p in poses:

@@ -24,32 +24,36 @@ from selfpose.interaction.push import workspace_mask
 
 @dataclass(frozen=True)
 class TabletopSettings:
-    half_extent_m: tuple[float, float] = (0.3, 0.35)  # around the workspace centre: objects put out, pushed or rolled a little
+    margin_m: float = 0.12  # beyond the workspace area (Workspace.half_extent): objects pushed or rolled a little
     min_height_m: float = 0.01  # above the table: clear of depth noise and the camera pose's error (≈ 5 mm)
     max_height_m: float = 0.35
     min_pixels: int = 40  # smaller blobs are noise
 
 
-def above_table(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], settings: TabletopSettings = TabletopSettings()) -> np.ndarray:
-    """(H, W) bool: pixels of ``depth`` (H, W) metres (0 = none) whose points stand on the table near ``centre`` (3,).
+def above_table(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], half_extent: Sequence[float],
+                settings: TabletopSettings = TabletopSettings()) -> np.ndarray:
+    """(H, W) bool: pixels of ``depth`` (H, W) metres (0 = none) whose points stand on the table in the workspace area.
 
-    ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's. Blobs under ``min_pixels``
-    are dropped.
+    The area is ``centre`` (3,) ± ``half_extent`` (2,) metres (the Workspace's) plus the
+    settings' margin; ``K`` (3, 3) and ``T_base_cam`` (4, 4) are the frame's. Blobs under
+    ``min_pixels`` are dropped.
     """
-    mask = workspace_mask(depth, K, T_base_cam, centre, settings.half_extent_m, settings.max_height_m, settings.min_height_m)
+    extent = np.asarray(half_extent, dtype=np.float64) + settings.margin_m
+    mask = workspace_mask(depth, K, T_base_cam, centre, tuple(extent), settings.max_height_m, settings.min_height_m)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     keep = np.zeros(n, bool)
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= settings.min_pixels
     return keep[labels]
 
 
-def tabletop_centre(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], settings: TabletopSettings = TabletopSettings()) -> np.ndarray | None:
+def tabletop_centre(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, centre: Sequence[float], half_extent: Sequence[float],
+                    settings: TabletopSettings = TabletopSettings()) -> np.ndarray | None:
     """(3,) base-frame point on the table under the middle of what stands on it (median x, y; z = 0), or None if nothing does.
 
     Where the camera should look: the clutter's (or the single object's) own centre
     rather than the workspace's.
     """
-    mask = above_table(depth, K, T_base_cam, centre, settings)
+    mask = above_table(depth, K, T_base_cam, centre, half_extent, settings)
     if not mask.any():
         return None
     pts = transform_points(T_base_cam, backproject(np.asarray(depth, dtype=np.float64), K)[mask])

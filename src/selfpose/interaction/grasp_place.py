@@ -83,7 +83,8 @@ class GraspPlaceSettings:
         grasp_force_n: grasp force, newtons (None: the robot's default).
         rotate_rad: turn of the last joint after lifting, radians (the paper shows the object's
             other side); 0 skips it.
-        half_extent_m: (x, y) half sizes of the area around ``Workspace.centre`` to place in, metres.
+        place_margin_m: the area to place in is the workspace's (``Workspace.centre`` ± ``half_extent``)
+            shrunk by this, metres.
         place_gap_m: least gap between the placed object's footprint and the others', metres.
         spot_draws: random place spots drawn and checked against the footprints (cheap).
         place_tries: spots with free footprints then checked by IK, collisions and planning.
@@ -102,7 +103,7 @@ class GraspPlaceSettings:
     held_width_m: float = 0.003
     grasp_force_n: float | None = None
     rotate_rad: float = np.pi / 2
-    half_extent_m: tuple[float, float] = (0.17, 0.24)
+    place_margin_m: float = 0.0
     place_gap_m: float = 0.02
     spot_draws: int = 500
     place_tries: int = 10
@@ -266,7 +267,7 @@ def grasp_and_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, 
 
     Args:
         robot: the arm (only its interface is used).
-        workspace: where objects are; only ``centre`` is read (the area to place in).
+        workspace: where objects are; only ``centre`` and ``half_extent`` are read (the area to place in).
         planner: the motion planner; its scene is rebuilt here from ``target`` and ``others``.
         target: the object to pick, at its estimated pose.
         grasps: its precomputed grasps in the object frame.
@@ -498,7 +499,7 @@ def _find_place(robot: Robot, workspace: Workspace, planner: MotionPlanner, targ
     scene = planner.scene
     hull = scene.hull(target.model)
     cx, cy = np.asarray(workspace.centre, dtype=np.float64)[:2]
-    hx, hy = s.half_extent_m
+    hx, hy = np.asarray(workspace.half_extent, dtype=np.float64) - s.place_margin_m
     area = box(cx - hx, cy - hy, cx + hx, cy + hy)
     taken = [footprint(scene.hull(o.model), o.T_base_obj).buffer(s.place_gap_m) for o in others]
     tries = 0

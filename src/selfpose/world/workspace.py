@@ -47,6 +47,10 @@ class SimWorkspace(Workspace):
     def centre(self) -> np.ndarray:
         return np.array([self._cfg.centre[0], self._cfg.centre[1], 0.0])
 
+    @property
+    def half_extent(self) -> np.ndarray:
+        return np.array(self._cfg.half_extent, dtype=np.float64)
+
     def names(self) -> list[str]:
         return [o.name for _, o in sorted(self._scene.objects.items())]
 
