@@ -57,6 +57,7 @@ from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
 from selfpose.estimation.sdf import cached_sdf
 from selfpose.estimation.tracking import PoseTracker, TrackedFrame, TrackSettings
+from selfpose.estimation.verified import VerifiedPoses
 from selfpose.interfaces import Camera, Frame, Robot, Workspace
 
 RUN_LOG = "collect_log.jsonl"
@@ -249,7 +250,7 @@ class Collector:
         self.models = dict(models if models is not None else initializer.perception.models)
         self.tracker_factory = tracker_factory or (lambda seed: PoseTracker(initializer, settings.track, seed=seed))
         self.renderer = renderer if renderer is not None else getattr(initializer, "renderer", None)
-        self._verified: dict[str, np.ndarray] = {}  # this scene's latest verified T_base_obj per object (its fused one once fused)
+        self._verified = VerifiedPoses()  # this scene's latest verified T_base_obj per object (its fused one once fused)
         self._scene_fusion: SceneFusion | None = None
         self._ablation: BopWriter | None = None
         self._scene_start = 0.0
@@ -320,9 +321,9 @@ class Collector:
                              saved_images=0, instances={}, reinitializations=0, skipped_views=self._skipped_views, times=times)
         bar.set_description(f"scene {index}: initializing {len(names)} object{'s' * (len(names) > 1)}")
 
-        self._verified = {}
+        self._verified.clear()
         poses, frame = self._initialize(names, record, times)
-        self._remember(poses, frame.T_base_cam)
+        self._verified.remember(poses, frame.T_base_cam)
         failed = [p for p in poses if not p.accepted]
         if failed:
             record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" for p in failed)
@@ -409,7 +410,7 @@ class Collector:
             times["tracking"] += time.perf_counter() - t0
             record.frames += 1
             record.reinitializations += len(tracked.reinitialized)
-            self._remember(tracked.poses.values(), frame.T_base_cam)
+            self._verified.remember(tracked.poses.values(), frame.T_base_cam)
             swept.append((frame, tracked))
         bar.set_description(f"scene {record.index}: fusing {len(swept)} views")
         t0 = time.perf_counter()
@@ -465,7 +466,7 @@ class Collector:
             record.fusion[n] = {"fused": o.fused, "reason": o.reason, "candidates": o.candidates, "inliers": len(o.inliers),
                                 "spread_deg": round(o.spread_deg, 1), "seen": o.seen, "labelled": len(o.explained) if o.fused else 0}
             if o.fused:
-                self._verified[n] = o.T_base_obj  # what the interaction plans with
+                self._verified.set(n, o.T_base_obj)  # what the interaction plans with
         record.fusion["_times"] = {k: round(v, 3) for k, v in result.times.items()}
         return [(result.T_base_cams[v], result.labels(v)) for v in range(len(views))]
 
@@ -480,11 +481,6 @@ class Collector:
         if len(names) != 1 or not self.settings.single_object_hints:
             return None
         return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, self.settings.tabletop)}
-
-    def _remember(self, poses, T_base_cam: np.ndarray) -> None:
-        for p in poses:
-            if p.accepted and p.T_cam_obj is not None:
-                self._verified[p.name] = T_base_cam @ p.T_cam_obj
 
     def _estimates(self) -> dict[str, np.ndarray | None]:
         """Each object's latest verified pose in the base frame (None where it has none this scene): what the interaction may use."""

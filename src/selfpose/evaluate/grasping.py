@@ -62,6 +62,7 @@ import numpy as np
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
 from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import InitSettings, ObjectPose, PoseInitializer
+from selfpose.estimation.verified import VerifiedPoses, reverify
 from selfpose.evaluate.results import Section, Table
 from selfpose.geometry import invert, transform_points
 from selfpose.interaction.grasp_place import Bin, GraspPlaceSettings, InteractionResult, grasp_and_place
@@ -161,14 +162,7 @@ class NetworkEstimator:
         return {p.name: p for p in self.initializer(frame.rgb, frame.depth, frame.K, names, settings=s)}
 
     def reevaluate(self, frame: Frame, poses: Mapping[str, np.ndarray]) -> dict[str, ObjectPose]:
-        names = list(poses)
-        if not names:
-            return {}
-        init = self.initializer
-        _, masks = init.segment(frame.rgb, frame.depth, names)
-        results = {n: ObjectPose(n, np.asarray(T, dtype=np.float64), Verdict.failed("not evaluated"), method="re-evaluation") for n, T in poses.items()}
-        init.verify(names, results, frame.rgb, frame.depth, frame.K, masks)
-        return results
+        return reverify(self.initializer, frame.rgb, frame.depth, frame.K, poses)
 
 
 class TruthEstimator:
@@ -277,7 +271,7 @@ class TrialRunner:
         self.settings = settings
         self.cache_dir = cache_dir
         self.planner = MotionPlanner(CollisionScene(settings.scene, T_hand_cam=robot.T_hand_cam), robot.joint_limits, settings.planner)
-        self.known: dict[str, np.ndarray] = {}  # name → latest verified T_base_obj
+        self.known = VerifiedPoses()
         self._grasps: dict[str, list] = {}
         self._view: ReachableView | None = None
 
@@ -285,7 +279,7 @@ class TrialRunner:
         self.planner.scene.close()
 
     def new_scene(self) -> None:
-        self.known = {}
+        self.known.clear()
 
     def view(self) -> ReachableView:
         if self._view is None:
@@ -304,27 +298,16 @@ class TrialRunner:
             self._grasps[name] = object_grasps(self.models[name], self.settings.grasps_per_object, cache_dir=self.cache_dir)
         return self._grasps[name]
 
-    def _remember(self, poses: Mapping[str, ObjectPose], T_base_cam: np.ndarray) -> list[str]:
-        """Keep the accepted poses (base frame); the names that failed."""
-        failed = []
-        for n, p in poses.items():
-            if p.accepted and p.T_cam_obj is not None:
-                self.known[n] = T_base_cam @ p.T_cam_obj
-            else:
-                failed.append(n)
-        return failed
-
     def pick(self, target: str, rng: np.random.Generator) -> PickAttempt:
         """One trial's robot side: the target's pose within the budget, then grasp it into the bin."""
         s = self.settings
         on_table = self.workspace.names()
-        self.known = {n: T for n, T in self.known.items() if n in on_table}
+        self.known.keep_only(on_table)
         frame = self.look()
         t0 = time.perf_counter()
-        T_cam_base = invert(frame.T_base_cam)
-        reevaluated = sorted(self.known)
-        failed = self._remember(self.estimator.reevaluate(frame, {n: T_cam_base @ self.known[n] for n in reevaluated}), frame.T_base_cam)
-        pending = [n for n in on_table if n not in self.known or n in failed]
+        reevaluated = sorted(self.known.poses)
+        failed = self.known.remember(self.estimator.reevaluate(frame, self.known.in_camera(frame.T_base_cam)).values(), frame.T_base_cam)
+        pending = [n for n in on_table if n not in self.known.poses or n in failed]
         attempt = PickAttempt(False, 0.0, 0.0, 0, reevaluated, sorted(pending))
         # every object that failed is initialized again, in one call: posed together, one explains another's occlusion
         # (the target alone, its neighbours unposed, timed out 6 times in 30 trials); the target's budget counts its own seconds
@@ -337,7 +320,7 @@ class TrialRunner:
             own = poses[target].total_time or wall / len(pending)  # an estimator that reports no times: its share of the call
             spent += own
             attempt.obstacles_s += wall - own
-            pending = self._remember(poses, frame.T_base_cam)
+            pending = self.known.remember(poses.values(), frame.T_base_cam)
             if target in pending and spent < s.init_budget_s:
                 t1 = time.perf_counter()
                 frame = self.look()  # it gave up before its budget ran out: a fresh frame for the next try
@@ -345,23 +328,23 @@ class TrialRunner:
         attempt.init_s = spent
         attempt.initialized = target not in pending and spent <= s.init_budget_s
         if not attempt.initialized:
-            self.known.pop(target, None)
+            self.known.poses.pop(target, None)
             return attempt
         if pending:  # the target passed its re-evaluation, some neighbours did not
             t1 = time.perf_counter()
-            self._remember(self.estimator.initialize(frame, pending, s.init_budget_s), frame.T_base_cam)
+            self.known.remember(self.estimator.initialize(frame, pending, s.init_budget_s).values(), frame.T_base_cam)
             attempt.obstacles_s += time.perf_counter() - t1
-        obstacles = [EstimatedObject(n, self.models[n], T) for n, T in self.known.items() if n != target]
+        obstacles = [EstimatedObject(n, self.models[n], T) for n, T in self.known.poses.items() if n != target]
         grasp_settings = dataclasses.replace(s.grasp, view_joints=tuple(self.view().joints))
         t_robot = self.clock()
         try:
-            attempt.grasp = grasp_and_place(self.robot, self.workspace, self.planner, EstimatedObject(target, self.models[target], self.known[target]),
+            attempt.grasp = grasp_and_place(self.robot, self.workspace, self.planner, EstimatedObject(target, self.models[target], self.known.poses[target]),
                                             self.grasps(target), obstacles, rng, grasp_settings, into_bin=self.bin)
         except CommandRefused as e:  # the trial fails with its reason; the run goes on
             attempt.refused = f"{type(e).__name__}: {e}"
         attempt.grasp_robot_s = self.clock() - t_robot
         if attempt.grasp is None or attempt.grasp.grasp_index is not None:  # the arm went for it: where it is now is unknown
-            self.known.pop(target, None)
+            self.known.poses.pop(target, None)
         return attempt
 
 
