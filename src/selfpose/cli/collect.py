@@ -23,17 +23,17 @@ def collect(
     clutter: Annotated[int | None, typer.Option("--clutter", min=1, help="Objects in each clutter scene, drawn per setup (default 3).")] = None,
     frame_step: Annotated[float | None, typer.Option("--frame-step", help="Degrees of azimuth between two frames of the sweep.")] = None,
     particles: Annotated[int | None, typer.Option("--particles", min=1, help="Particles per object while tracking (default 100).")] = None,
+    labels: Annotated[str, typer.Option("--labels", help="fused: one pose per object per scene from every view (scene fusion); per_frame: each frame judged alone.")] = "fused",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the world and of the run.")] = 0,
     models: ModelsOption = None,
     cache: CacheOption = None,
 ) -> None:
-    """Present objects, initialize and track their poses over the way points, save verified frames, push or grasp, repeat."""
+    """Present objects, initialize and track their poses over the way points, fuse each scene's views into labels, push or grasp, repeat."""
     from selfpose.cli.estimate import _known_names, _profile, _renderer
-    from selfpose.collect.interaction import Interactor
-    from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+    from selfpose.collect.loop import CollectSettings, Curriculum
+    from selfpose.collect.run import collect_in_cell
     from selfpose.collect.waypoints import DEFAULT_POLICY
     from selfpose.data.bop import dataset_stats
-    from selfpose.estimation.initialization import PoseInitializer
     from selfpose.estimation.tracking import TrackSettings
     from selfpose.objects.catalog import Catalog
     from selfpose.world.config import WorldConfig
@@ -50,6 +50,7 @@ def collect(
             policy=replace(DEFAULT_POLICY, frame_step_deg=frame_step) if frame_step is not None else DEFAULT_POLICY,
             track=TrackSettings(particles=particles) if particles is not None else TrackSettings(),
             interaction=interaction,
+            labels=labels,
             seed=seed,
         )
     except ValueError as e:
@@ -57,10 +58,8 @@ def collect(
     catalog = Catalog(cache)
     with _renderer() as renderer:
         perception = resolve_models(prof, models, catalog, cache, renderer)
-        with make_world(WorldConfig(seed=seed), catalog, cache) as world, PoseInitializer(perception, renderer=renderer, cache_dir=cache) as init:
-            interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=cache) if interaction != "none" else None
-            collector = Collector(world.robot, world.camera, world.workspace, init, interactor, settings)
-            summary = collector.run(out, names)
+        with make_world(WorldConfig(seed=seed), catalog, cache) as world:
+            summary = collect_in_cell(world.robot, world.camera, world.workspace, perception, settings, out, names, renderer=renderer, cache_dir=cache)
     s = dataset_stats(out)
     per = ", ".join(f"{n} {c:,}" for n, c in s.instances_per_object.items()) or "none"
     typer.echo(f"{out}: {s.scenes} scenes, {s.images:,} images, {s.instances:,} instances ({per}); "

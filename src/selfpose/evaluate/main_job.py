@@ -265,10 +265,9 @@ class MainJob:
                      progress=lambda m: self.say(f"    {m}"), world_config=self.world_config(0))
 
     def _collect(self, r: int) -> None:
-        from selfpose.collect.interaction import Interactor
-        from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+        from selfpose.collect.loop import CollectSettings, Curriculum
+        from selfpose.collect.run import collect_in_cell
         from selfpose.collect.waypoints import DEFAULT_POLICY
-        from selfpose.estimation.initialization import PoseInitializer
         from selfpose.world.factory import make_world
 
         perception = self.perception(self._newest_name(r - 1))
@@ -279,7 +278,7 @@ class MainJob:
         truth_log, ablation_log = self.round_root(r) / "truth.jsonl", self.ablation_root(r) / "truth.jsonl"
         _trim_truth_log(truth_log, self.round_root(r))
         _trim_truth_log(ablation_log, self.ablation_root(r))
-        with make_world(self.world_config(seed), self.catalog, self.cache_dir) as world, PoseInitializer(perception, cache_dir=self.cache_dir) as init:
+        with make_world(self.world_config(seed), self.catalog, self.cache_dir) as world:
             def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
                 if not (saved or tracked.all_accepted):
                     return
@@ -292,9 +291,8 @@ class MainJob:
 
             self.round_root(r).mkdir(parents=True, exist_ok=True)
             self.ablation_root(r).mkdir(parents=True, exist_ok=True)
-            interactor = Interactor(world.robot, world.camera, world.workspace, perception.models, cache_dir=self.cache_dir)
-            summary = Collector(world.robot, world.camera, world.workspace, init, interactor, settings, on_frame=on_frame).run(
-                self.round_root(r), names, progress=self.progress, per_frame_out=self.ablation_root(r))
+            summary = collect_in_cell(world.robot, world.camera, world.workspace, perception, settings, self.round_root(r), names, cache_dir=self.cache_dir,
+                                      on_frame=on_frame, per_frame_out=self.ablation_root(r), progress=self.progress)
         self.say(f"    {summary.scenes} scenes, {summary.images} images, {sum(summary.instances.values())} instances, "
                  f"{summary.interventions} interventions")
 
