@@ -472,7 +472,8 @@ class Collector:
 
     def _fusion(self, writer: BopWriter) -> SceneFusion:
         if self._scene_fusion is None:
-            sdf = getattr(self.initializer, "sdf", None) or (lambda name: cached_sdf(self.models[name]))
+            verifier = getattr(self.initializer, "verifier", None)  # a PoseInitializer's, or none (tests' stand-ins)
+            sdf = verifier.sdf if verifier is not None else (lambda name: cached_sdf(self.models[name]))
             self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion)
         return self._scene_fusion
 

@@ -22,20 +22,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from itertools import combinations
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch, evaluate_pose, interior_points, intersection_share
+from selfpose.estimation.evaluation import GateSettings, Verdict
+from selfpose.estimation.pose import STAGES, ObjectPose
+
+__all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "check_request"]
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
-from selfpose.estimation.refine import RefineSettings, refine_pose
-from selfpose.estimation.sdf import cached_sdf
+from selfpose.estimation.refine import RefineSettings
+from selfpose.estimation.verifier import PoseVerifier
 from selfpose.perception.depth_codebook import cached_depth_codebook
 from selfpose.perception.detector import FrameSegmentation, ObjectDetector
 from selfpose.perception.models import PerceptionModels
-
-STAGES = ("segmentation", "filter", "refinement", "evaluation")
 
 
 @dataclass(frozen=True)
@@ -47,28 +47,6 @@ class InitSettings:
     time_budget_s: float = 45.0  # per object, as the paper allows
     max_attempts: int = 4  # initializations per object, at most
     min_class_pixels: int = 40  # fewer pixels of an object's class: treat it as not segmented
-
-
-@dataclass
-class ObjectPose:
-    """The result for one object: pose (None if none was found), verdict, how it was found, time per stage (s)."""
-
-    name: str
-    T_cam_obj: np.ndarray | None
-    verdict: Verdict
-    attempts: int = 0
-    method: str = ""  # "detection" or "global" (the last attempt's)
-    times: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
-    filter_score: float = float("nan")
-    T_filter: np.ndarray | None = None  # the last attempt's filter estimate, before refinement
-
-    @property
-    def accepted(self) -> bool:
-        return self.verdict.accepted
-
-    @property
-    def total_time(self) -> float:
-        return float(sum(self.times.values()))
 
 
 class PoseInitializer:
@@ -83,9 +61,20 @@ class PoseInitializer:
         self._own_renderer = renderer is None
         self.renderer = renderer or Renderer()
         self.cache_dir = cache_dir
-        self._sdfs: dict = {}
+        self.verifier = PoseVerifier(perception, self.renderer, settings.refine, settings.gate, refinement=settings.refinement, cache_dir=cache_dir)
+        self.settings = settings  # (again: the verifier follows the settings)
         self._depth_books: dict = {}
-        self._interiors: dict = {}
+
+    @property
+    def settings(self) -> InitSettings:
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: InitSettings) -> None:
+        """New settings; the verifier takes their refinement and gate."""
+        self._settings = settings
+        if hasattr(self, "verifier"):
+            self.verifier.refine_settings, self.verifier.gate, self.verifier.refinement = settings.refine, settings.gate, settings.refinement
 
     def close(self) -> None:
         if self._own_renderer:
@@ -98,11 +87,6 @@ class PoseInitializer:
         self.close()
 
     # -- assets ------------------------------------------------------------------------------------
-
-    def sdf(self, name: str):
-        if name not in self._sdfs:
-            self._sdfs[name] = cached_sdf(self.perception.models[name], cache_dir=self.cache_dir)
-        return self._sdfs[name]
 
     def depth_codebook(self, name: str):
         if name not in self._depth_books:
@@ -183,7 +167,7 @@ class PoseInitializer:
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
-            self.verify(pending, results, rgb, depth, K, masks)
+            self.verifier.verify(pending, results, rgb, depth, K, masks)
             budget, attempts = (settings or self.settings).time_budget_s, (settings or self.settings).max_attempts
             evaluated = pending
             pending = [n for n in pending if not results[n].accepted and results[n].attempts < attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
@@ -191,21 +175,6 @@ class PoseInitializer:
                 r = results[n]
                 say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (retrying)" if n in pending else ""))
         return [results[n] for n in names]
-
-    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict) -> None:
-        """SDF-refine (if enabled) and evaluate the poses of ``names`` in place, all posed objects rendered together.
-
-        ``results`` maps every object on the table to its :class:`ObjectPose` (those not in
-        ``names`` keep their pose and only explain occlusion); ``masks`` maps names to
-        (detection or None, segmentation mask (H, W) bool or None), as :meth:`segment` gives.
-        """
-        if self.settings.refinement:
-            self._refine(names, results, rgb, depth, K, masks)
-        self._evaluate(names, results, rgb, depth, K, masks)
-
-    def check_intersections(self, names: Sequence[str], results: dict[str, ObjectPose]) -> None:
-        """Fail any accepted pose of ``names`` that interpenetrates another accepted pose in ``results`` (the others keep theirs)."""
-        self._reject_intersections(names, results)
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
         """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None).
@@ -250,84 +219,6 @@ class PoseInitializer:
             f.init_around(det.center, np.where(mask, depth, 0.0), fallback)
             est = f.run(rgb, depth, K, mask)
         return est.T_cam_obj, est.score
-
-    def _render(self, results: dict[str, ObjectPose], K, shape):
-        """Render every object that has a pose, together; returns (output, {name: instance id})."""
-        placed = [(n, r) for n, r in results.items() if r.T_cam_obj is not None]
-        ids = {n: i + 1 for i, (n, _) in enumerate(placed)}
-        h, w = shape
-        out = self.renderer.render(K, (w, h), [(self.perception.models[n], r.T_cam_obj) for n, r in placed])
-        return out, ids
-
-    def _for_each_rendered(self, stage: str, pending, results, depth, K, masks, fn) -> None:
-        """Render every posed object together, then ``fn(name, result, predicted, visible, rendering)`` for each pending one.
-
-        ``visible`` is the object's rendered visible pixels; ``predicted`` its segmentation,
-        or, without one (global initialization of an object it missed), the rendered pixels
-        with valid depth. Time goes to ``stage``, the render shared among the objects.
-        """
-        t0 = time.perf_counter()
-        out, ids = self._render(results, K, depth.shape)
-        share = (time.perf_counter() - t0) / max(len(pending), 1)
-        for n in pending:
-            r = results[n]
-            if r.T_cam_obj is None:
-                continue
-            t1 = time.perf_counter()
-            visible = out.mask == ids[n]
-            _, mask = masks[n]
-            fn(n, r, mask if mask is not None else visible & (depth > 0), visible, out)
-            r.times[stage] += share + time.perf_counter() - t1
-
-    def _refine(self, pending, results, rgb, depth, K, masks) -> None:
-        s = self.settings.refine
-
-        def refine(n, r, predicted, visible, out):
-            r.T_cam_obj = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, visible, out.depth, s).T_cam_obj
-
-        for _ in range(s.rounds):
-            self._for_each_rendered("refinement", pending, results, depth, K, masks, refine)
-
-    def _evaluate(self, pending, results, rgb, depth, K, masks) -> None:
-        p = self.perception
-
-        g = self.settings.gate
-
-        def evaluate(n, r, predicted, visible, out):
-            r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), g)
-            if g.depth_vouch and p.label(n) == p.UNSEGMENTED and masks[n][1] is not None:
-                r.verdict = depth_vouch(r.verdict, visible, masks[n][1], g)
-
-        self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
-        self._reject_intersections(pending, results)
-
-    def _reject_intersections(self, pending, results) -> None:
-        """Of two accepted poses that interpenetrate, the one with the lower similarity fails (see evaluation.py)."""
-        g = self.settings.gate
-        t0 = time.perf_counter()
-        accepted = [n for n, r in results.items() if r.accepted]
-        for a, b in combinations(accepted, 2):
-            ra, rb = results[a], results[b]
-            if not (ra.accepted and rb.accepted) or (a not in pending and b not in pending):
-                continue  # one already failed here, or both were checked in an earlier round
-            share = max(
-                intersection_share(self._points(a), ra.T_cam_obj, self.sdf(b), rb.T_cam_obj, g.intersection_depth_m),
-                intersection_share(self._points(b), rb.T_cam_obj, self.sdf(a), ra.T_cam_obj, g.intersection_depth_m),
-            )
-            if share > g.max_intersection:
-                # a pose accepted in an earlier round stays; else the less similar one fails
-                a_loses = b not in pending or (a in pending and ra.verdict.similarity < rb.verdict.similarity)
-                loser, other = (ra, b) if a_loses else (rb, a)
-                v = loser.verdict
-                loser.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"intersects {other} ({share:.0%} of a volume inside the other)", v.agreement)
-        for n in pending:
-            results[n].times["evaluation"] += (time.perf_counter() - t0) / max(len(pending), 1)
-
-    def _points(self, name: str) -> np.ndarray:
-        if name not in self._interiors:
-            self._interiors[name] = interior_points(self.sdf(name), 1000)
-        return self._interiors[name]
-
 
 def check_request(perception: PerceptionModels, rgb, depth, K, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """A pose request checked: the frame as arrays (ValueError for a malformed one) and ``names`` known to ``perception``, each once."""

@@ -119,7 +119,7 @@ class PoseCNNEstimator:
             say(n, "regressed from its detection" if n in posed else results[n].verdict.reason)
 
         if posed:
-            self.loop.verify(posed, results, rgb, depth, K, masks)
+            self.loop.verifier.verify(posed, results, rgb, depth, K, masks)
         for n in posed:
             r = results[n]
             say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}")

@@ -182,7 +182,7 @@ class PoseTracker:
         if s.verify:
             t0 = time.perf_counter()
             posed = [n for n in names if results[n].T_cam_obj is not None]
-            init.verify(posed, results, rgb, depth, K, masks)
+            init.verifier.verify(posed, results, rgb, depth, K, masks)
             if s.carry_verified:
                 out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks)
             for n in names:
@@ -219,14 +219,14 @@ class PoseTracker:
         for n, T in carried.items():
             r = results[n]
             candidates[n] = ObjectPose(n, T, Verdict.failed("not evaluated"), method=r.method, T_filter=r.T_filter, filter_score=r.filter_score)
-        self.initializer.verify(list(carried), candidates, rgb, depth, K, masks)
+        self.initializer.verifier.verify(list(carried), candidates, rgb, depth, K, masks)
         won = [n for n in carried if better_candidate(results[n], candidates[n], self.settings.switch_margin_m) is candidates[n]]
         for n in won:
             r, c = results[n], candidates[n]
             c.times = {k: r.times.get(k, 0.0) + c.times.get(k, 0.0) for k in c.times}
             results[n] = c
         if won:
-            self.initializer.check_intersections([n for n in results if n not in won], results)
+            self.initializer.verifier.check_intersections([n for n in results if n not in won], results)
         return won
 
     def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None) -> None:

@@ -64,5 +64,5 @@ def reverify(initializer: PoseInitializer, rgb: np.ndarray, depth: np.ndarray, K
         return {}
     _, masks = initializer.segment(rgb, depth, names)
     results = {n: ObjectPose(n, np.asarray(T, dtype=np.float64), Verdict.failed("not evaluated"), method="re-evaluation") for n, T in poses.items()}
-    initializer.verify(names, results, rgb, depth, K, masks)
+    initializer.verifier.verify(names, results, rgb, depth, K, masks)
     return results
