@@ -56,13 +56,12 @@ class PoseInitializer:
         from selfpose.render.renderer import Renderer
 
         self.perception = perception
-        self.settings = settings
         self.detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
         self._own_renderer = renderer is None
         self.renderer = renderer or Renderer()
         self.cache_dir = cache_dir
         self.verifier = PoseVerifier(perception, self.renderer, settings.refine, settings.gate, refinement=settings.refinement, cache_dir=cache_dir)
-        self.settings = settings  # (again: the verifier follows the settings)
+        self.settings = settings  # the verifier follows them (see the setter)
         self._depth_books: dict = {}
 
     @property
