@@ -78,7 +78,7 @@ def solve_own(points, T_obj, T_cam, sdfs, s):
 
 def solve_selfpose(points, T_obj, T_cam, sdfs, s):
     T_obj, T_cam = dict(T_obj), [T.copy() for T in T_cam]
-    solve_scene(points, T_obj, T_cam, [T.copy() for T in T_cam], sorted({v for v, _ in points}), sdfs.__getitem__, s)
+    solve_scene(points, T_obj, T_cam, [T.copy() for T in T_cam], sorted({v for v, _ in points}), sdfs.__getitem__, s, hand_eye=False)
     return T_obj, T_cam
 
 
@@ -90,7 +90,7 @@ def solve_scipy(points, T_obj, T_cams, sdfs, s):
     col = {n: 6 * i for i, n in enumerate(names)}
     col.update({v: 6 * (len(names) + i) for i, v in enumerate(cams)})
     size = 6 * (len(names) + len(cams))
-    prior = np.array([1 / s.camera_sigma_rad] * 3 + [1 / s.camera_sigma_m] * 3)
+    prior = np.array([1 / s.hand_eye_sigma_rad] * 3 + [1 / s.hand_eye_sigma_m] * 3)
 
     def poses(z):
         To = {n: make_transform(rotvec_to_matrix(z[col[n]:col[n] + 3]), z[col[n] + 3:col[n] + 6]) @ T_obj[n] for n in names}
@@ -147,7 +147,7 @@ def solve_hand_written(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict
     col.update({v: 6 * (len(names) + i) for i, v in enumerate(cams)})
     size = 6 * (len(names) + len(cams))
     c = s.huber_m
-    prior = np.array([c / s.camera_sigma_rad] * 3 + [c / s.camera_sigma_m] * 3)
+    prior = np.array([c / s.hand_eye_sigma_rad] * 3 + [c / s.hand_eye_sigma_m] * 3)
 
     def residuals(T_obj, T_cam):
         out = {}

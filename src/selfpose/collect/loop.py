@@ -474,7 +474,7 @@ class Collector:
         if self._scene_fusion is None:
             verifier = getattr(self.initializer, "verifier", None)  # a PoseInitializer's, or none (tests' stand-ins)
             sdf = verifier.sdf if verifier is not None else (lambda name: cached_sdf(self.models[name]))
-            self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion)
+            self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion, table_z_m=float(self.workspace.centre[2]))
         return self._scene_fusion
 
     def _hints(self, names: list[str], frame: Frame) -> dict[str, np.ndarray] | None:

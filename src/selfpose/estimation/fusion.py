@@ -23,21 +23,24 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    ``min_spread_deg`` (a wrong pose can fit a narrow fan of views);
 3. **one joint refinement** of every accepted object's base-frame pose against
    the depth of all its inlier views, with a small correction of every view's
-   camera pose under the forward-kinematics prior (σ ``camera_sigma_m``,
-   ``camera_sigma_rad``), shared by all objects of that view:
+   camera pose, shared by all objects of that view: one correction C that every
+   view shares (the hand-eye calibration's error, prior σ ``hand_eye_sigma_m``,
+   ``hand_eye_sigma_rad``) and a small one D_v per view (the joints' readings,
+   σ ``view_sigma_m``, ``view_sigma_rad``), T_base_cam^v = FK_v · C · D_v:
 
-       E = Σ_v Σ_o Σ_i ρ(SDF_o(T_obj_base · T_base_cam^v · exp(δ_v) · p_i)) + ½ Σ_v ‖δ_v / σ‖² · c²
+       E = Σ_v Σ_o Σ_i ρ(SDF_o(T_obj_base · FK_v · C · D_v · p_i)) + priors on C and every D_v
 
-   (ρ Huber with corner c, p_i the view's depth points of the object, δ_v the
-   camera correction): a factor graph, solved by gtsam's Levenberg–Marquardt
+   (ρ Huber with corner c, p_i the view's depth points of the object): a factor graph, solved by gtsam's Levenberg–Marquardt
    with the SDF's analytic gradients (:func:`solve_scene`; chosen over a
    hand-written solver and scipy by measurement, docs/collection.md);
 4. **explanation**: every fused object rendered together in every view; in a
    view where an object is visible, its fused pose explains the view when its
    depth agrees (:func:`selfpose.estimation.evaluation.depth_agreement`).
    An object whose fused pose explains fewer than ``min_explained_share`` of
-   the views it is visible in is refused. The others are labelled in every view
-   their pose explains, views the single-frame gate failed included.
+   the views that verified it is refused. The others are labelled in every view
+   their pose explains, views the single-frame gate failed included. Depth holes
+   (a metal lid) count neither way, and a view the pose does not explain (the
+   metal can at angles where the sensor's depth on it is off) is not labelled.
 
 Nothing here sees the truth: candidates come from the tracker, depth and camera
 poses from the robot.
@@ -49,6 +52,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import gtsam
 import numpy as np
 from scipy.spatial import cKDTree
@@ -73,12 +77,16 @@ class FusionSettings:
     margin_m: float = 0.02  # a view's points of an object: rendered there and |D − D̂| < margin (as the single-frame refinement)
     huber_m: float = 0.002
     points_per_view: int = 400  # per object and view, evenly subsampled
-    camera_sigma_m: float = 0.005  # prior on each view's camera correction: the hand-eye error
-    camera_sigma_rad: float = 0.01
+    edge_px: int = 2  # the rendered silhouette's rim, where pixels mix object and background, gives no points
+    table_clearance_m: float = 0.005  # points this close to the table top are the table's
+    hand_eye_sigma_m: float = 0.005  # prior on the camera correction every view shares: the hand-eye calibration's error
+    hand_eye_sigma_rad: float = 0.01
+    view_sigma_m: float = 0.002  # prior on each view's own correction on top of it: the joints' readings
+    view_sigma_rad: float = 0.003
     max_depth_error_m: float = 0.01  # a view is explained when the fused pose's mean |D − D̂| is at most this ...
     min_agreement: float = 0.5  # ... and this share of its visible pixels agrees within margin_m
     min_visible_px: int = 80  # fewer visible rendered pixels: the object does not count as seen in that view
-    min_explained_share: float = 0.8  # of the views an object is seen in, the share its fused pose must explain
+    min_explained_share: float = 0.8  # of the views that verified an object (its inliers), the share its fused pose must explain
     shape_points: int = 300  # model points for the shape distance
 
 
@@ -183,8 +191,14 @@ def view_spread_deg(T_base_obj: np.ndarray, T_base_cams: Sequence[np.ndarray]) -
 class SceneFusion:
     """Fuses the buffered views of one static scene (see the module docstring); one per collector, reused across scenes."""
 
-    def __init__(self, models: Mapping[str, ObjectModel], sdfs, renderer, settings: FusionSettings = FusionSettings()):
-        """``models``: name → model; ``sdfs``: name → :class:`SignedDistanceField` (a mapping or a callable); ``renderer``: the system's."""
+    def __init__(self, models: Mapping[str, ObjectModel], sdfs, renderer, settings: FusionSettings = FusionSettings(), table_z_m: float | None = None):
+        """``models``: name → model; ``sdfs``: name → :class:`SignedDistanceField` (a mapping or a callable); ``renderer``: the system's.
+
+        ``table_z_m``: the height of the table top in the base frame, where known (the
+        Workspace's centre); depth points within ``table_clearance_m`` of it are the table's,
+        not an object's, and stay out of the refinement.
+        """
+        self.table_z_m = table_z_m
         self.models = dict(models)
         self._sdf = sdfs if callable(sdfs) else sdfs.__getitem__
         self.renderer = renderer
@@ -250,8 +264,11 @@ class SceneFusion:
                 continue
             render, ids = self._render(view, fused, objects, T_base_cams[v])
             for n in here:
-                visible = render.mask == ids[n]
+                visible = cv2.erode((render.mask == ids[n]).astype(np.uint8), np.ones((2 * s.edge_px + 1,) * 2, np.uint8)).astype(bool)
                 pts = object_points(view.depth, view.K, visible, visible, render.depth, s.margin_m)
+                if self.table_z_m is not None and len(pts):  # the table around the object's foot is within the margin too
+                    z = pts @ T_base_cams[v][2, :3] + T_base_cams[v][2, 3]
+                    pts = pts[z > self.table_z_m + s.table_clearance_m]
                 if len(pts) > s.points_per_view:
                     pts = pts[np.linspace(0, len(pts) - 1, s.points_per_view).astype(np.int64)]
                 if len(pts) >= 10:
@@ -283,18 +300,17 @@ class SceneFusion:
             render, ids = self._render(view, placed, objects, T_base_cams[v])
             for n in placed:
                 o = objects[n]
-                visible = render.mask == ids[n]
-                if visible.sum() < s.min_visible_px:
+                measured = (render.mask == ids[n]) & (view.depth > 0)  # depth holes (a metal lid) neither agree nor disagree
+                if measured.sum() < s.min_visible_px:
                     continue
                 o.seen += 1
-                error, agreement = depth_agreement(view.depth, render.depth, visible, s.margin_m)
+                error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m)
                 if error <= s.max_depth_error_m and agreement >= s.min_agreement:
                     o.explained.append(v)
         for o in objects.values():
-            if o.fused and o.seen and len(o.explained) < s.min_explained_share * o.seen:
-                o.reason = f"the fused pose explains the depth in {len(o.explained)} of the {o.seen} views it is seen in"
-            elif o.fused and not o.seen:
-                o.reason = "the fused pose is visible in no view"
+            own = [v for v in o.inliers if v in o.explained]
+            if o.fused and len(own) < s.min_explained_share * len(o.inliers):
+                o.reason = f"the fused pose explains the depth in {len(own)} of the {len(o.inliers)} views that verified it"
 
     def _render(self, view: SceneView, names, objects, T_base_cam):
         h, w = view.depth.shape
@@ -304,60 +320,90 @@ class SceneFusion:
 
 
 def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, np.ndarray], T_cam: list[np.ndarray], T_fk: Sequence[np.ndarray],
-                cams: Sequence[int], sdf_of, settings: FusionSettings = FusionSettings()) -> float:
+                cams: Sequence[int], sdf_of, settings: FusionSettings = FusionSettings(), *, hand_eye: bool = True) -> float:
     """The joint refinement as a factor graph (gtsam): the objects' ``T_obj`` (name → T_base_obj) and the cameras ``T_cam[v]`` for v in ``cams``; in place.
 
     ``points[(v, name)]`` (N, 3) are camera-frame depth points of ``name`` in view v; one
     factor per (view, object) holds their SDF residuals (σ = the Huber corner, a Huber
-    M-estimator over the block) with analytic Jacobians; a prior factor holds each camera at
-    its forward-kinematics pose ``T_fk[v]`` (σ ``camera_sigma_rad``, ``camera_sigma_m``);
-    ``sdf_of(name)`` is the object's field. Levenberg–Marquardt, at most ``settings.iterations``
-    steps. Returns the final error of the graph. Measured against a hand-written
-    Levenberg–Marquardt and scipy's least_squares on the same problem: docs/collection.md.
+    M-estimator over the block) with analytic Jacobians; ``sdf_of(name)`` is the object's
+    field. Camera v is ``T_fk[v] · C · D_v``, every view of ``T_cam`` (those outside ``cams``
+    get C alone): C a correction every view shares (the hand-eye
+    calibration's error) and D_v its own, each under its prior at the identity
+    (``hand_eye=False``: D_v alone, under the hand-eye prior). Levenberg–Marquardt, at most
+    ``settings.iterations`` steps. Returns the final error of the graph. Measured against a
+    hand-written Levenberg–Marquardt and scipy's least_squares: docs/collection.md.
     """
     s = settings
     names = sorted({n for _, n in points})
     okey = {n: gtsam.symbol("o", i) for i, n in enumerate(names)}
-    ckey = {v: gtsam.symbol("c", v) for v in cams}
+    dkey = {v: gtsam.symbol("d", v) for v in cams}
+    hkey = gtsam.symbol("h", 0)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for n in names:
         values.insert(okey[n], gtsam.Pose3(T_obj[n]))
-    prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([s.camera_sigma_rad] * 3 + [s.camera_sigma_m] * 3))
+    C0 = np.eye(4)
+    if hand_eye:  # a later round starts from the cameras as corrected: their shared part from the first of them
+        C0 = np.linalg.inv(T_fk[cams[0]]) @ T_cam[cams[0]]
+        values.insert(hkey, gtsam.Pose3(C0))
+        he = gtsam.noiseModel.Diagonal.Sigmas(np.array([s.hand_eye_sigma_rad] * 3 + [s.hand_eye_sigma_m] * 3))
+        graph.add(gtsam.PriorFactorPose3(hkey, gtsam.Pose3(), he))
+    sigmas = [s.view_sigma_rad] * 3 + [s.view_sigma_m] * 3 if hand_eye else [s.hand_eye_sigma_rad] * 3 + [s.hand_eye_sigma_m] * 3
+    view_prior = gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas))
     for v in cams:
-        values.insert(ckey[v], gtsam.Pose3(T_cam[v]))
-        graph.add(gtsam.PriorFactorPose3(ckey[v], gtsam.Pose3(T_fk[v]), prior))
-    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.0)
+        values.insert(dkey[v], gtsam.Pose3(np.linalg.inv(T_fk[v] @ C0) @ T_cam[v]))
+        graph.add(gtsam.PriorFactorPose3(dkey[v], gtsam.Pose3(), view_prior))
     for (v, n), p in points.items():
-        noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(len(p), s.huber_m))
-        graph.add(gtsam.CustomFactor(noise, [okey[n], ckey[v]], _sdf_factor(np.asarray(p, dtype=np.float64), sdf_of(n))))
+        noise = gtsam.noiseModel.Isotropic.Sigma(len(p), s.huber_m)
+        keys = [okey[n], dkey[v]] + ([hkey] if hand_eye else [])
+        graph.add(gtsam.CustomFactor(noise, keys, _sdf_factor(np.asarray(p, dtype=np.float64), sdf_of(n), np.asarray(T_fk[v], dtype=np.float64), s.huber_m)))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(s.iterations)
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    C = result.atPose3(hkey).matrix() if hand_eye else np.eye(4)
     for n in names:
         T_obj[n] = result.atPose3(okey[n]).matrix()
-    for v in cams:
-        T_cam[v] = result.atPose3(ckey[v]).matrix()
+    for v in range(len(T_cam)):  # the shared correction holds for every view, also those without points of a fused object
+        T_cam[v] = T_fk[v] @ C @ (result.atPose3(dkey[v]).matrix() if v in dkey else np.eye(4))
     return float(graph.error(result))
 
 
-def _sdf_factor(p: np.ndarray, sdf):
+def _sdf_factor(p: np.ndarray, sdf, T_fk: np.ndarray, huber_m: float):
     """The error function of one (view, object) factor: the SDF at the view's points (N, 3) carried into the object's frame.
 
-    gtsam's Pose3 perturbs on the right, rotation first: for the object T_o·exp(ξ) the
-    point in its frame moves by q × ω − v, so ∂r/∂ω = g × q and ∂r/∂v = −g (g the SDF's
-    gradient there); for the camera T_c·exp(δ), with m the gradient in the camera frame,
-    ∂r/∂ω = p × m and ∂r/∂v = m.
+    The keys are the object T_o, the view's correction D and, where present, the shared C;
+    the point is x = T_fk · C · D · p in the base frame. gtsam's Pose3 perturbs on the
+    right, rotation first: for T_o·exp(ξ) the point in the object's frame moves by q × ω − v,
+    so ∂r/∂ω = g × q and ∂r/∂v = −g (g the SDF's gradient there); for D·exp(δ), with m the
+    gradient in the camera's frame, ∂r/∂ω = p × m and ∂r/∂v = m; for C·exp(δ) the same with
+    D·p for p and the gradient in C's frame.
+
+    Each point's residual is robust on its own: the factor returns r̃ = sign(r)·√(2ρ(r)) for
+    the Huber loss ρ with corner ``huber_m`` (so ½Σr̃² = Σρ(r)), its Jacobian scaled by
+    dr̃/dr. (gtsam's robust noise models weigh a factor's whole block by one weight, so a view
+    whose points misfit a little would pull no harder than one that misfits a lot.)
     """
 
     def error(factor, values, H):
-        To = values.atPose3(factor.keys()[0]).matrix()
-        Tc = values.atPose3(factor.keys()[1]).matrix()
-        q = (p @ Tc[:3, :3].T + Tc[:3, 3] - To[:3, 3]) @ To[:3, :3]
+        keys = factor.keys()
+        To = values.atPose3(keys[0]).matrix()
+        D = values.atPose3(keys[1]).matrix()
+        A = T_fk @ values.atPose3(keys[2]).matrix() if len(keys) > 2 else T_fk  # base ← C's frame
+        y = p @ D[:3, :3].T + D[:3, 3]
+        x = y @ A[:3, :3].T + A[:3, 3]
+        q = (x - To[:3, 3]) @ To[:3, :3]
         r, g = sdf.query(q)
+        a = np.abs(r)
+        robust = np.sqrt(2.0 * np.where(a <= huber_m, 0.5 * r * r, huber_m * (a - 0.5 * huber_m)))
+        scale = np.where(a <= huber_m, 1.0, huber_m / np.maximum(robust, 1e-12))
+        g = g * scale[:, None]
         if H is not None:
-            m = g @ To[:3, :3].T @ Tc[:3, :3]
+            nb = g @ To[:3, :3].T
+            m_c = nb @ A[:3, :3]
+            m_d = m_c @ D[:3, :3]
             H[0] = np.hstack([np.cross(g, q), -g])
-            H[1] = np.hstack([np.cross(p, m), m])
-        return r
+            H[1] = np.hstack([np.cross(p, m_d), m_d])
+            if len(keys) > 2:
+                H[2] = np.hstack([np.cross(y, m_c), m_c])
+        return np.sign(r) * robust
 
     return error
