@@ -6,8 +6,8 @@ A static scene of catalog objects seen from ``--views`` cameras over 110° of
 azimuth (depth rendered at the true cameras; forward kinematics off by 5 mm /
 0.01 rad per view). Every object starts 6 mm / 1° off in the base frame. The
 same depth points per (view, object) go to three solvers of the same energy
-(the SDF residual of every point, Huber at 2 mm; each camera's correction
-under its FK prior):
+(the SDF residual of every point, Huber at 2 mm; each camera's own correction
+under its FK prior: ``solve_scene(hand_eye=False)``, the model all three share):
 
 - ``gtsam``: ``estimation.fusion.solve_scene``, what selfpose runs: a factor
   graph (gtsam's Pose3 per object and camera, a CustomFactor per (view,
