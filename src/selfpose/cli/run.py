@@ -13,21 +13,25 @@ from selfpose.cli.train import ProfileOption
 OutOption = Annotated[Path, typer.Option("--out", help="Run folder (created; a run stopped there resumes).")]
 
 
-def _job(out: Path, profile: str, cache, rounds: int | None = None):
+SeedOption = Annotated[int, typer.Option("--seed", min=0, help="Seed of the networks' training, the collection and the splits (another seed: another run; "
+                                                                 "keep each seed's networks apart with --cache).")]
+
+
+def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 0):
     from dataclasses import replace
 
     from selfpose.evaluate.main_job import MainJob, run_settings
-    from selfpose.train.profiles import PROFILES
+    from selfpose.train.profiles import PROFILES, get_profile
 
     if profile not in PROFILES:
         raise UserError(f"--profile must be one of {', '.join(PROFILES)}; got {profile!r}")
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
-    settings = run_settings(profile)
+    settings = replace(run_settings(profile), seed=seed)
     if rounds is not None:
         settings = replace(settings, rounds=rounds)
     try:
-        return MainJob(out, profile, settings=settings, cache_dir=cache, say=typer.echo)
+        return MainJob(out, replace(get_profile(profile), seed=seed), settings=settings, cache_dir=cache, say=typer.echo)
     except ValueError as e:
         raise UserError(str(e)) from e
 
@@ -36,9 +40,10 @@ def run(
     out: OutOption = Path("out"),
     profile: ProfileOption = "quick",
     cache: CacheOption = None,
+    seed: SeedOption = 0,
 ) -> None:
     """The whole loop: catalog, synthetic training, collection, fine-tuning, held-out evaluation, Tables I and II, the pose figure, the report."""
-    report = _job(out, profile, cache).run()
+    report = _job(out, profile, cache, seed=seed).run()
     typer.echo(f"report: {report}" if report else "stopped before the report")
 
 
@@ -47,9 +52,10 @@ def loop(
     out: OutOption = Path("out"),
     profile: ProfileOption = "quick",
     cache: CacheOption = None,
+    seed: SeedOption = 0,
 ) -> None:
     """Alternate collection and fine-tuning for --rounds rounds, each collecting with the newest networks; held-out scores after each."""
-    _job(out, profile, cache, rounds=rounds).run_rounds()
+    _job(out, profile, cache, rounds=rounds, seed=seed).run_rounds()
     typer.echo(f"rounds: {out / 'results' / 'rounds.json'}; models: `selfpose models list --profile {profile}`")
 
 

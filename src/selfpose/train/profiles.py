@@ -8,9 +8,11 @@ from selfpose.data.roi_views import RoiAugmentation
 from selfpose.data.synthetic import SyntheticConfig
 from selfpose.perception.autoencoder import AutoencoderConfig
 
-# Two of the five look different in the world than in their models, in the paper's ways (its Table I):
-# potted_meat_can is metal (glare, depth holes), foam_brick textureless (its model shows scan blotches).
-QUICK_OBJECTS = ("potted_meat_can", "cracker_box", "mustard_bottle", "mug", "foam_brick")
+# Three of the five look different in the world than in their models, in the paper's ways (its Table I):
+# potted_meat_can is metal (glare, depth holes), foam_brick textureless (its model shows scan blotches), and
+# pudding_box a product update (another label design: colour cannot judge it, only its shape can label it; the
+# paper's strongest case). It took cracker_box's place, a box whose world look does not differ.
+QUICK_OBJECTS = ("potted_meat_can", "pudding_box", "mustard_bottle", "mug", "foam_brick")
 
 
 @dataclass(frozen=True)
