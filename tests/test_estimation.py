@@ -421,6 +421,49 @@ def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_wi
     assert better_candidate(filtered := pose(True, 0.002), pose(True, 0.004)) is filtered  # clearly better depth: the filter's
     assert better_candidate(filtered := pose(False, 0.002), pose(False, 0.004)) is filtered  # both failed: the filter's counts
 
+    def shaped(e):  # failed on colour, confirmed by depth
+        return ObjectPose("x", np.eye(4), Verdict(False, 0.2, e, 100, "similarity 0.20 < 0.5", shape=True))
+
+    assert better_candidate(pose(False, 0.001), carried := shaped(0.004)) is carried  # shape-only beats failed
+    assert better_candidate(filtered := pose(True, 0.004), shaped(0.001)) is filtered  # passed beats shape-only
+    assert better_candidate(shaped(0.0035), carried := shaped(0.004)) is carried  # same rank: the margin rule
+    assert better_candidate(filtered := shaped(0.002), shaped(0.004)) is filtered
+
+
+def test_the_shape_check_confirms_a_pose_by_depth_alone_and_rejects_a_shifted_one(renderer, objects):
+    """Colour made useless (s* above 1): the true pose fails the gate but passes its shape check; 5 cm off fails both."""
+    model, net, _, _, camera = objects["cracker_box"]
+    T = TRUE["cracker_box"]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+    blind = GateSettings(min_similarity=1.01)
+
+    def verdict(T_est, predicted):
+        ren = renderer.render(K, SIZE, [(model, T_est)], CLEAN_LIGHTING)
+        return evaluate_pose(rgb, depth, K, predicted, T_est, ren.rgb, ren.depth, ren.mask == 1, net, camera, blind)
+
+    good = verdict(T, mask)
+    assert not good.accepted and good.reason.startswith("similarity") and good.shape and good.shape_passed and good.rank == 1
+    # the segmentation elsewhere (an object it takes for another): the shape check asks only the depth
+    assert verdict(T, np.roll(mask, 80, axis=1)).shape
+    shifted = verdict(_pose(T[:3, :3], T[:3, 3] + [0.05, 0, 0]), mask)
+    assert not shifted.shape and shifted.rank == 0
+    turned = verdict(_pose(T[:3, :3] @ axis_angle(np.array([0, 0, 1.0]), np.pi / 2), T[:3, 3]), mask)
+    assert not turned.shape
+
+
+def test_an_object_colour_cannot_judge_ends_initialization_shape_only_after_its_shape_attempts(renderer, objects, perception):
+    """Segmented, but colour made useless: the initializer stops after ``shape_attempts`` with its best pose, shape-only and right."""
+    from selfpose.estimation.evaluation import GateSettings
+
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.02, 0.01, 0.5])
+    rgb, depth, (m_can,) = _frame(renderer, [(objects["tomato_soup_can"][0], T_can)])
+    init = _initializer(perception, renderer, gate=GateSettings(min_similarity=1.01))
+    init.detector = _stub(perception, {"tomato_soup_can": m_can}, depth)
+    (r,) = init(rgb, depth, K, ["tomato_soup_can"])
+    assert not r.accepted and r.verdict.shape, r.verdict.reason
+    assert r.attempts == init.settings.shape_attempts < init.settings.max_attempts
+    assert add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T_can[:3, :3], T_can[:3, 3], perception.models["tomato_soup_can"].vertices) < 0.01
+
 
 def test_a_pose_initialized_inside_a_tracked_neighbour_is_rejected(renderer, objects, perception):
     """A re-initialization sees the tracked objects: the can's right pose fails when a verified box is said to stand where it is."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView, consensus, shape_distance, view_spread_deg
+from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView, consensus, shape_distance, silhouette_iou, view_spread_deg
 from selfpose.estimation.sdf import cached_sdf
 from selfpose.evaluate.pose_error import add, add_s
 from selfpose.geometry import intrinsics, invert, look_at, make_transform
@@ -107,3 +107,60 @@ def test_consensus_and_view_spread_on_plain_poses():
     assert inliers == [1, 2, 3, 4] and best in inliers
     cams = [make_transform(np.eye(3), [np.cos(a), np.sin(a), 0.0]) for a in np.radians([0.0, 30.0, 90.0])]
     assert view_spread_deg(np.eye(4), cams) == pytest.approx(90.0)
+
+
+def _shape_only_views(renderer, scene, rng, dilate_px: int = 0):
+    """The views with the box's colour candidates gone (its look differs from its model) and its poses in ``shape_candidates``.
+
+    3 of 12 are 5 cm off. ``foreground`` is what stands on the table: both objects' pixels at the
+    true camera (dilated by ``dilate_px``: more stands there than the box's pose shows).
+    """
+    import cv2
+
+    models, sdfs, views, true_cams = scene
+    _candidates(views, true_cams, rng, {"cracker_box": [0, 4, 8]})
+    for v, T_true in zip(views, true_cams):
+        v.shape_candidates = {"cracker_box": v.candidates.pop("cracker_box")}
+        fg = renderer.render(K, SIZE, [(models[n], invert(T_true) @ TRUTH[n]) for n in NAMES]).mask > 0
+        if dilate_px:
+            fg = cv2.dilate(fg.astype(np.uint8), np.ones((2 * dilate_px + 1,) * 2, np.uint8)).astype(bool)
+        v.foreground = fg
+    return models, sdfs, views
+
+
+def test_an_object_no_view_verified_is_fused_from_its_shape_only_candidates_where_depth_and_silhouette_agree(renderer, scene):
+    models, sdfs, views = _shape_only_views(renderer, scene, np.random.default_rng(5))
+    for v in views:  # a wrong shape-only pose of the can: ignored, the can's colour candidates vote
+        v.shape_candidates["tomato_soup_can"] = v.candidates["tomato_soup_can"] @ make_transform(np.eye(3), [0.04, 0.0, 0.0])
+    result = SceneFusion(models, sdfs, renderer)(views, NAMES)
+    box, can = result.objects["cracker_box"], result.objects["tomato_soup_can"]
+    assert box.fused and box.shape_only, box.reason
+    assert sorted(set(range(12)) - set(box.inliers)) == [0, 4, 8]
+    T, G = box.T_base_obj, TRUTH["cracker_box"]
+    assert add_s(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], models["cracker_box"].vertices) < 0.003
+    assert len(box.explained) >= 10
+    assert can.fused and not can.shape_only
+    T, G = can.T_base_obj, TRUTH["tomato_soup_can"]
+    assert add_s(T[:3, :3], T[:3, 3], G[:3, :3], G[:3, 3], models["tomato_soup_can"].vertices) < 0.003
+
+
+def test_a_shape_only_object_whose_silhouette_does_not_cover_what_stands_there_gets_no_label(renderer, scene):
+    models, sdfs, views = _shape_only_views(renderer, scene, np.random.default_rng(6), dilate_px=25)
+    result = SceneFusion(models, sdfs, renderer)(views, NAMES)
+    box = result.objects["cracker_box"]
+    assert not box.fused and "silhouette" in box.reason, box.reason
+    assert all("cracker_box" not in [n for n, _ in result.labels(v)] for v in range(12))
+    for v in views:  # without knowing what stands on the table, shape alone labels nothing either
+        v.foreground = None
+    assert not SceneFusion(models, sdfs, renderer)(views, NAMES).objects["cracker_box"].fused
+
+
+def test_silhouette_iou_counts_the_foreground_blobs_the_silhouette_touches():
+    fg = np.zeros((20, 40), bool)
+    fg[5:15, 2:12] = True  # the object's blob, 100 px
+    fg[5:15, 25:35] = True  # another, apart
+    sil = np.zeros_like(fg)
+    sil[5:15, 2:7] = True  # covers half of the first
+    assert silhouette_iou(sil, fg) == pytest.approx(0.5)
+    assert silhouette_iou(fg & (np.arange(40) < 20), fg) == pytest.approx(1.0)
+    assert silhouette_iou(np.zeros_like(fg), fg) == 0.0

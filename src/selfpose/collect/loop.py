@@ -19,7 +19,11 @@ dataset. For each scene:
    it, finds the views that agree, refines one pose against the depth of all of
    them, and labels the object in every frame where that pose explains the
    depth, frames the single-frame gate failed included; an object whose views
-   do not agree gets no label in the scene, and the run log says why. A frame
+   do not agree gets no label in the scene, and the run log says why. An object
+   whose colour fails everywhere (its look differs from its model) goes on from
+   poses that depth alone confirms (shape-only candidates; no human intervention
+   for them) and is labelled only when fusion accepts it by depth and silhouette
+   across the views. A frame
    is saved, with masks rendered from the labels, when it holds a label
    (``labels="per_frame"``: when every object's own pose passed the gate, the
    loop before fusion);
@@ -326,7 +330,7 @@ class Collector:
         self._verified.remember(poses, frame.T_base_cam)
         failed = [p for p in poses if not p.accepted]
         if failed:
-            record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" for p in failed)
+            record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" + (" (shape passed)" * p.verdict.shape) for p in failed)
         if len(failed) < len(poses):
             # the others are initialized again from the way points while the sweep goes on
             self._track(names, poses, frame, views, writer, record, times, bar)
@@ -366,11 +370,13 @@ class Collector:
             poses = self.initializer(frame.rgb, frame.depth, frame.K, names, hints=self._hints(names, frame))
             times["initialization"] += time.perf_counter() - t0
             record.initialization = {
-                p.name: {"accepted": p.accepted, "method": p.method, "attempts": p.attempts, "s": _num(p.verdict.similarity),
+                p.name: {"accepted": p.accepted, "shape": p.verdict.shape, "method": p.method, "attempts": p.attempts, "s": _num(p.verdict.similarity),
                          "e_m": _num(p.verdict.depth_error_m), "reason": p.verdict.reason, "time_s": round(p.total_time, 3)}
                 for p in poses
             }
-            if all(p.accepted for p in poses) or record.interventions >= s.max_interventions:
+            # a pose the depth confirms while colour fails goes on as a shape-only candidate: scene fusion judges it
+            usable = s.labels == "fused" and s.fusion.shape_only
+            if all(p.accepted or (usable and p.shape_passed) for p in poses) or record.interventions >= s.max_interventions:
                 return poses, frame
             # a person shuffles the table for the robot, as in the paper
             record.failed_tries.append({p.name: p.verdict.reason for p in poses if not p.accepted})
@@ -401,7 +407,7 @@ class Collector:
         record.skipped_views = len(self.settings.policy.sweep(self._centre)) - len(views)
         tracker = self.tracker_factory(self.settings.seed * 1009 + record.index)
         tracker.start(poses, frame.K, frame.T_base_cam)
-        swept: list[tuple[Frame, TrackedFrame]] = []
+        swept: list[tuple[Frame, TrackedFrame, np.ndarray]] = []  # frame, tracked poses, what stands on the table
         for k, view in enumerate(views):
             bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
             frame = self._look(view, times)
@@ -411,7 +417,7 @@ class Collector:
             record.frames += 1
             record.reinitializations += len(tracked.reinitialized)
             self._verified.remember(tracked.poses.values(), frame.T_base_cam)
-            swept.append((frame, tracked))
+            swept.append((frame, tracked, self._foreground(frame)))
         bar.set_description(f"scene {record.index}: fusing {len(swept)} views")
         t0 = time.perf_counter()
         labels = self._labels(names, swept, record, writer)
@@ -423,7 +429,7 @@ class Collector:
             times["saving"] += time.perf_counter() - t0
         with writer.begin_scene(scene_id) as scene:
             t0 = time.perf_counter()
-            for (frame, tracked), (T_base_cam, labelled) in zip(swept, labels):
+            for (frame, tracked, _), (T_base_cam, labelled) in zip(swept, labels):
                 if labelled:
                     scene.add_image(frame.rgb, frame.depth, frame.K, T_base_cam, labelled)
                     record.saved_images += 1
@@ -439,7 +445,7 @@ class Collector:
             else:
                 scene.abort()
 
-    def _write_per_frame(self, scene_id: int, names: list[str], swept: list[tuple[Frame, TrackedFrame]]) -> None:
+    def _write_per_frame(self, scene_id: int, names: list[str], swept: list[tuple[Frame, TrackedFrame, np.ndarray]]) -> None:
         """The ablation's scene ``scene_id`` (the run's scene index): the frames every object's own pose passed, with those poses.
 
         A scene of a run killed before its main scene was final is written again.
@@ -448,7 +454,7 @@ class Collector:
         if path.is_dir():  # written before the run was killed, while its main scene was not
             shutil.rmtree(path)
         with self._ablation.begin_scene(scene_id) as scene:
-            for frame, tracked in swept:
+            for frame, tracked, _ in swept:
                 if tracked.all_accepted:
                     scene.add_image(frame.rgb, frame.depth, frame.K, frame.T_base_cam, [(n, tracked.poses[n].T_cam_obj) for n in names])
             if scene.image_count:
@@ -456,14 +462,17 @@ class Collector:
             else:
                 scene.abort()
 
-    def _labels(self, names: list[str], swept: list[tuple[Frame, TrackedFrame]], record: SceneRecord, writer: BopWriter) -> list[tuple[np.ndarray, list[tuple[str, np.ndarray]]]]:
+    def _labels(self, names: list[str], swept: list[tuple[Frame, TrackedFrame, np.ndarray]], record: SceneRecord,
+                writer: BopWriter) -> list[tuple[np.ndarray, list[tuple[str, np.ndarray]]]]:
         """Per swept frame: the camera pose to store and its labels, (name, T_cam_obj), empty where the frame gets none."""
         if self.settings.labels == "per_frame":
-            return [(f.T_base_cam, [(n, t.poses[n].T_cam_obj) for n in names] if t.all_accepted else []) for f, t in swept]
-        views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.accepted}) for f, t in swept]
+            return [(f.T_base_cam, [(n, t.poses[n].T_cam_obj) for n in names] if t.all_accepted else []) for f, t, _ in swept]
+        views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.accepted},
+                           {n: p.T_cam_obj for n, p in t.poses.items() if p.verdict.shape and not p.accepted}, foreground)
+                 for f, t, foreground in swept]
         result = self._fusion(writer)(views, names)
         for n, o in result.objects.items():
-            record.fusion[n] = {"fused": o.fused, "reason": o.reason, "candidates": o.candidates, "inliers": len(o.inliers),
+            record.fusion[n] = {"fused": o.fused, "shape_only": o.shape_only, "reason": o.reason, "candidates": o.candidates, "inliers": len(o.inliers),
                                 "spread_deg": round(o.spread_deg, 1), "seen": o.seen, "labelled": len(o.explained) if o.fused else 0}
             if o.fused:
                 self._verified.set(n, o.T_base_obj)  # what the interaction plans with
@@ -476,6 +485,10 @@ class Collector:
             sdf = verifier.sdf if verifier is not None else (lambda name: cached_sdf(self.models[name]))
             self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion, table_z_m=float(self.workspace.centre[2]))
         return self._scene_fusion
+
+    def _foreground(self, frame: Frame) -> np.ndarray:
+        """(H, W) bool: what stands on the table in this frame (from depth, the table plane and forward kinematics), for fusion's silhouettes."""
+        return above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, self.settings.tabletop)
 
     def _hints(self, names: list[str], frame: Frame) -> dict[str, np.ndarray] | None:
         """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing."""

@@ -57,6 +57,8 @@ class GateSettings:
     # (its pixels known from depth), passes on e ≤ e* and the silhouette's IoU with those pixels (see depth_vouch)
     depth_vouch: bool = True
     vouch_min_iou: float = 0.7
+    # the shape check (Verdict.shape): depth alone over the rendered pixels, whatever colour and segmentation say
+    shape_min_agreement: float = 0.5  # share of the visible rendered pixels whose depth agrees within margin_m
 
 
 @dataclass
@@ -74,10 +76,21 @@ class Verdict:
     points: int
     reason: str = ""
     agreement: float = float("nan")
+    shape: bool = False  # the depth alone confirms the pose (:func:`shape_check`), whatever colour says
 
     @classmethod
     def failed(cls, reason: str) -> Verdict:
         return cls(False, float("nan"), float("nan"), 0, reason)
+
+    @property
+    def shape_passed(self) -> bool:
+        """The pose passed the gate, or at least its shape check: a candidate for scene fusion's shape-only path."""
+        return self.accepted or self.shape
+
+    @property
+    def rank(self) -> int:
+        """2: passed the gate; 1: only its shape check (colour failed or could not judge); 0: neither."""
+        return 2 if self.accepted else 1 if self.shape else 0
 
 
 def evaluate_pose(
@@ -116,19 +129,35 @@ def evaluate_pose(
     error = float(np.minimum(diff[over], settings.clip_m).mean()) if over.any() else float("nan")
     observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
     rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
+    shape = shape_check(depth, rendered_depth, rendered_mask, settings)
     if not observed.any():
-        return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)", agreement)
+        return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)", agreement, shape)
     codes = encode_images(net, np.stack([observed, rendered]))
     s = float(codes[0] @ codes[1])
     if points < settings.min_points:
-        return Verdict(False, s, error, points, f"too few points ({points} < {settings.min_points})", agreement)
+        return Verdict(False, s, error, points, f"too few points ({points} < {settings.min_points})", agreement, shape)
     if s < settings.min_similarity:
-        return Verdict(False, s, error, points, f"similarity {s:.2f} < {settings.min_similarity:g}", agreement)
+        return Verdict(False, s, error, points, f"similarity {s:.2f} < {settings.min_similarity:g}", agreement, shape)
     if not error <= settings.max_depth_error_m:
-        return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm", agreement)
+        return Verdict(False, s, error, points, f"depth error {error * 1000:.0f} mm > {settings.max_depth_error_m * 1000:.0f} mm", agreement, shape)
     if agreement < settings.min_agreement:
-        return Verdict(False, s, error, points, f"depth agrees on {agreement:.0%} of the object < {settings.min_agreement:.0%}", agreement)
-    return Verdict(True, s, error, points, agreement=agreement)
+        return Verdict(False, s, error, points, f"depth agrees on {agreement:.0%} of the object < {settings.min_agreement:.0%}", agreement, shape)
+    return Verdict(True, s, error, points, agreement=agreement, shape=shape)
+
+
+def shape_check(depth: np.ndarray, rendered_depth: np.ndarray, rendered_mask: np.ndarray, settings: GateSettings = GateSettings()) -> bool:
+    """Whether depth alone confirms a pose: over its visible rendered pixels ``rendered_mask`` (H, W) bool, not the segmentation.
+
+    An object whose look differs from its model (a product update) fails colour at every
+    pose and may be segmented as something else or not at all, so this check asks only the
+    depth: at least ``min_points`` rendered pixels agree within ``margin_m``, they are at
+    least ``shape_min_agreement`` of the visible rendered pixels, and the mean clipped
+    |D − D̂| over them is at most e*. One frame cannot tell a right pose from a wrong one that
+    fits its depth; scene fusion decides on such candidates across views.
+    """
+    error, share = depth_agreement(depth, rendered_depth, rendered_mask, settings.margin_m, settings.clip_m)
+    points = share * int(rendered_mask.sum())
+    return bool(points >= settings.min_points and share >= max(settings.shape_min_agreement, settings.min_agreement) and error <= settings.max_depth_error_m)
 
 
 def depth_agreement(depth: np.ndarray, rendered_depth: np.ndarray, pixels: np.ndarray, margin_m: float, clip_m: float = 0.10) -> tuple[float, float]:
@@ -168,7 +197,7 @@ def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.nd
         return Verdict(False, v.similarity, v.depth_error_m, v.points, f"silhouette IoU {iou:.2f} < {settings.vouch_min_iou:g} with the pixels on the table", v.agreement)
     if v.accepted:
         return v
-    return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})", v.agreement)
+    return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})", v.agreement, v.shape)
 
 
 def interior_points(sdf, max_points: int = 2000) -> np.ndarray:

@@ -21,6 +21,10 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    ``min_inlier_share`` of the candidates (no majority, no label), and inlier
    views whose directions, seen from the object, span at least
    ``min_spread_deg`` (a wrong pose can fit a narrow fan of views);
+   an object that no view's gate passed (its look differs from its model: colour
+   fails at every pose) votes instead over the views whose pose passed the shape
+   check alone (:func:`selfpose.estimation.evaluation.shape_check`): a
+   **shape-only** object, accepted only as below, with its silhouette too;
 3. **one joint refinement** of every accepted object's base-frame pose against
    the depth of all its inlier views, with a small correction of every view's
    camera pose, shared by all objects of that view: one correction C that every
@@ -41,6 +45,11 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    their pose explains, views the single-frame gate failed included. Depth holes
    (a metal lid) count neither way, and a view the pose does not explain (the
    metal can at angles where the sensor's depth on it is off) is not labelled.
+   A shape-only object explains a view only when its rendered silhouette also
+   covers what stands on the table there (the view's ``foreground``, less the
+   other objects' rendered pixels, the blobs it touches) with IoU ≥
+   ``silhouette_min_iou``: depth agreement alone lets a pose that shows only part
+   of the object pass, the silhouette does not.
 
 Nothing here sees the truth: candidates come from the tracker, depth and camera
 poses from the robot.
@@ -88,6 +97,8 @@ class FusionSettings:
     min_visible_px: int = 80  # fewer visible rendered pixels: the object does not count as seen in that view
     min_explained_share: float = 0.8  # of the views that verified an object (its inliers), the share its fused pose must explain
     shape_points: int = 300  # model points for the shape distance
+    shape_only: bool = True  # objects no view's gate passed vote over the views that passed their shape check
+    silhouette_min_iou: float = 0.7  # a shape-only object's rendered silhouette against the foreground blobs it touches, per view
 
 
 @dataclass
@@ -95,13 +106,18 @@ class SceneView:
     """One buffered frame of a static scene: depth (H, W) m, intrinsics K (3, 3), ``T_base_cam`` (4, 4) from forward kinematics.
 
     ``candidates`` maps object names to the ``T_cam_obj`` (4, 4) that the single-frame
-    gate passed in this view (objects it failed are absent).
+    gate passed in this view (objects it failed are absent); ``shape_candidates`` those
+    that passed only the shape check (depth alone; colour failed). ``foreground`` (H, W)
+    bool: the pixels standing on the table (None: unknown; then no shape-only object is
+    explained in this view).
     """
 
     depth: np.ndarray
     K: np.ndarray
     T_base_cam: np.ndarray
     candidates: dict[str, np.ndarray] = field(default_factory=dict)
+    shape_candidates: dict[str, np.ndarray] = field(default_factory=dict)
+    foreground: np.ndarray | None = None
 
 
 @dataclass
@@ -116,6 +132,7 @@ class FusedObject:
     explained: list[int] = field(default_factory=list)  # views where the fused pose explains the depth (its labels)
     seen: int = 0  # views where the fused pose is visible
     reason: str = ""  # why it was refused ("" if fused)
+    shape_only: bool = False  # its candidates passed the shape check only (no view's gate passed it)
 
     @property
     def fused(self) -> bool:
@@ -234,15 +251,18 @@ class SceneFusion:
         """Steps 1 and 2 for one object: the consensus of its candidates and whether it is accepted (a :class:`FusedObject` before refinement)."""
         s = self.settings
         idx = [i for i, v in enumerate(views) if name in v.candidates]
+        shape_only = not idx and s.shape_only
+        if shape_only:
+            idx = [i for i, v in enumerate(views) if name in v.shape_candidates]
         if not idx:
-            return FusedObject(name, None, 0, [], 0.0, reason="no view verified it")
-        poses = np.array([views[i].T_base_cam @ views[i].candidates[name] for i in idx])
+            return FusedObject(name, None, 0, [], 0.0, reason="no view verified it, nor its shape")
+        poses = np.array([views[i].T_base_cam @ (views[i].shape_candidates if shape_only else views[i].candidates)[name] for i in idx])
         points = self.shape_points(name)
         best, inl = consensus(poses, points, s.inlier_m)
         inliers = [idx[j] for j in inl]
         start = rotation_medoid(poses[inl], points)
         spread = view_spread_deg(poses[best], [views[i].T_base_cam for i in inliers])
-        out = FusedObject(name, poses[inl][start], len(idx), inliers, spread)
+        out = FusedObject(name, poses[inl][start], len(idx), inliers, spread, shape_only=shape_only)
         if len(inliers) < s.min_inliers:
             out.reason = f"too few views agree ({len(inliers)} of {len(idx)} < {s.min_inliers})"
         elif len(inliers) <= s.min_inlier_share * len(idx):
@@ -305,18 +325,38 @@ class SceneFusion:
                     continue
                 o.seen += 1
                 error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m)
-                if error <= s.max_depth_error_m and agreement >= s.min_agreement:
+                if error <= s.max_depth_error_m and agreement >= s.min_agreement and (not o.shape_only or self._silhouette_fits(view, render, ids[n])):
                     o.explained.append(v)
         for o in objects.values():
             own = [v for v in o.inliers if v in o.explained]
             if o.fused and len(own) < s.min_explained_share * len(o.inliers):
-                o.reason = f"the fused pose explains the depth in {len(own)} of the {len(o.inliers)} views that verified it"
+                what = "depth and silhouette" if o.shape_only else "depth"
+                o.reason = f"the fused pose explains the {what} in {len(own)} of the {len(o.inliers)} views that verified it"
+
+    def _silhouette_fits(self, view: SceneView, render, own_id: int) -> bool:
+        """Whether a shape-only object's visible rendered pixels cover what stands on the table there: IoU with the foreground blobs they touch.
+
+        The foreground less every other rendered object is split into blobs; those the
+        rendered silhouette touches are the object as the depth sees it.
+        """
+        if view.foreground is None:
+            return False
+        return silhouette_iou(render.mask == own_id, view.foreground & ~((render.mask > 0) & (render.mask != own_id))) >= self.settings.silhouette_min_iou
 
     def _render(self, view: SceneView, names, objects, T_base_cam):
         h, w = view.depth.shape
         T_cam_base = invert(T_base_cam)
         out = self.renderer.render(view.K, (w, h), [(self.models[n], T_cam_base @ objects[n].T_base_obj) for n in names])
         return out, {n: i + 1 for i, n in enumerate(names)}
+
+
+def silhouette_iou(silhouette: np.ndarray, foreground: np.ndarray) -> float:
+    """IoU of a rendered ``silhouette`` (H, W) bool with the blobs of ``foreground`` (H, W) bool that it touches (0 when it touches none)."""
+    n, labels = cv2.connectedComponents(foreground.astype(np.uint8), connectivity=8)
+    touched = np.unique(labels[silhouette & foreground])
+    blob = np.isin(labels, touched[touched > 0])
+    union = int((blob | silhouette).sum())
+    return float((blob & silhouette).sum() / union) if union and blob.any() else 0.0
 
 
 def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, np.ndarray], T_cam: list[np.ndarray], T_fk: Sequence[np.ndarray],

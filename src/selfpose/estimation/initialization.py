@@ -12,7 +12,13 @@ For every object the workspace named:
 5. objects that failed are initialized again with fresh particles (global
    initialization after the first retry, or at once without a detection) while
    their time budget lasts (45 s by default, as the paper allows); accepted
-   poses stay fixed and keep explaining occlusion.
+   poses stay fixed and keep explaining occlusion. A pose that failed only on
+   colour while depth confirms its shape (:attr:`Verdict.shape`) is tried again
+   with the RGB-D filter (the depth codebook weighs the particles' rotations),
+   and its object stops after ``shape_attempts``: a look that differs from the
+   model (a product update) fails colour at every pose, and scene fusion judges
+   such shape-only candidates across views. Each object keeps its best attempt
+   (passed, then shape-only, then the smaller depth error).
 
 Returns per object its pose ``T_cam_obj``, the verdict (s, e, points, reason)
 and the time spent per stage.
@@ -30,7 +36,7 @@ from selfpose.estimation.evaluation import GateSettings, Verdict
 from selfpose.estimation.pose import STAGES, ObjectPose
 
 __all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "check_request"]
-from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
+from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, with_depth
 from selfpose.estimation.refine import RefineSettings
 from selfpose.estimation.verifier import PoseVerifier
 from selfpose.perception.depth_codebook import cached_depth_codebook
@@ -47,6 +53,8 @@ class InitSettings:
     time_budget_s: float = 45.0  # per object, as the paper allows
     max_attempts: int = 4  # initializations per object, at most
     min_class_pixels: int = 40  # fewer pixels of an object's class: treat it as not segmented
+    depth_when_colour_fails: bool = True  # after an attempt that failed on colour alone, the next ones run the RGB-D filter
+    shape_attempts: int = 2  # attempts, at most, for an object whose best pose so far passed the shape check only
 
 
 class PoseInitializer:
@@ -151,6 +159,9 @@ class PoseInitializer:
             r.times["segmentation"] = t_seg
 
         pending = list(names)
+        best: dict[str, tuple] = {}  # per object its best attempt so far: (T_cam_obj, verdict, T_filter, filter_score, method)
+        colour_failed: set[str] = set()
+        cfg = settings or self.settings
         while pending:
             for n in pending:
                 r = results[n]
@@ -158,21 +169,33 @@ class PoseInitializer:
                 r.attempts += 1
                 det, mask = masks[n]
                 global_search = det is None or r.attempts > 2
-                say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}")
+                use_depth = n in colour_failed and self.settings.depth_when_colour_fails
+                say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}" + (" (RGB-D)" * use_depth))
                 r.method = "global" if global_search else "detection"
                 try:
-                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=names)
+                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=names,
+                                                                   use_depth=use_depth)
                     r.T_filter = r.T_cam_obj
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
             self.verifier.verify(pending, results, rgb, depth, K, masks)
-            budget, attempts = (settings or self.settings).time_budget_s, (settings or self.settings).max_attempts
+            for n in pending:
+                r = results[n]
+                if (r.verdict.shape and not r.accepted) or r.verdict.reason.startswith("similarity"):
+                    colour_failed.add(n)
+                if n not in best or _better_attempt(r.verdict, best[n][1]):
+                    best[n] = (r.T_cam_obj, r.verdict, r.T_filter, r.filter_score, r.method)
             evaluated = pending
-            pending = [n for n in pending if not results[n].accepted and results[n].attempts < attempts and results[n].total_time < budget and results[n].T_cam_obj is not None]
+            pending = [n for n in pending if not results[n].accepted and results[n].attempts < (cfg.shape_attempts if best[n][1].shape else cfg.max_attempts)
+                       and results[n].total_time < cfg.time_budget_s and results[n].T_cam_obj is not None]
             for n in evaluated:
                 r = results[n]
-                say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (retrying)" if n in pending else ""))
+                say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (shape passed)" * r.verdict.shape) + (" (retrying)" if n in pending else ""))
+        for n, (T, verdict, T_filter, score, method) in best.items():
+            r = results[n]
+            if verdict is not r.verdict:  # an earlier attempt was better than the last
+                r.T_cam_obj, r.verdict, r.T_filter, r.filter_score, r.method = T, verdict, T_filter, score, method
         return [results[n] for n in names]
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
@@ -197,9 +220,9 @@ class PoseInitializer:
         cls = seg.labels == label
         return None, (cls if cls.sum() >= self.settings.min_class_pixels else None)
 
-    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = ()):
-        f = self.make_filter(name, seed=self.settings.filter.seed * 1000 + seed)
-        s = self.settings.filter
+    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = (), use_depth: bool = False):
+        s = with_depth(self.settings.filter) if use_depth else self.settings.filter
+        f = self.make_filter(name, seed=self.settings.filter.seed * 1000 + seed, settings=s)
         if global_search:
             if mask is not None:
                 candidates = mask
@@ -218,6 +241,16 @@ class PoseInitializer:
             f.init_around(det.center, np.where(mask, depth, 0.0), fallback)
             est = f.run(rgb, depth, K, mask)
         return est.T_cam_obj, est.score
+
+def _better_attempt(new: Verdict, old: Verdict) -> bool:
+    """Whether an attempt's verdict beats an earlier one's: passed over shape-only over failed; at the same rank the smaller depth error.
+
+    Between two failed attempts the later one stands (its reason is the one to report).
+    """
+    if new.rank != old.rank:
+        return new.rank > old.rank
+    return new.rank == 0 or new.depth_error_m < old.depth_error_m
+
 
 def check_request(perception: PerceptionModels, rgb, depth, K, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """A pose request checked: the frame as arrays (ValueError for a malformed one) and ``names`` known to ``perception``, each once."""

@@ -29,5 +29,10 @@ class ObjectPose:
         return self.verdict.accepted
 
     @property
+    def shape_passed(self) -> bool:
+        """Accepted, or confirmed by depth alone (a shape-only candidate for scene fusion)."""
+        return self.verdict.shape_passed
+
+    @property
     def total_time(self) -> float:
         return float(sum(self.times.values()))

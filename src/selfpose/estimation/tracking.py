@@ -17,8 +17,11 @@ pose ``T_base_cam`` from forward kinematics:
    new camera by forward kinematics, is a second candidate. All carried poses
    are rendered together, refined and gated as the filter's were, and per
    object the better one wins (:func:`better_candidate`): a pose the gate
-   passed beats one it failed; between two passed poses the carried one stays
-   unless the filter's depth error is lower by ``switch_margin_m``. When the
+   passed beats one that passed only the shape check (depth alone, colour
+   failing), which beats one that failed both; between two of the same rank the
+   carried one stays unless the filter's depth error is lower by
+   ``switch_margin_m``. An object whose colour never passed carries its last
+   shape-only pose instead, and its filter weighs depth (RGB-D). When the
    carried pose wins, the particles start again around it, so one filter step
    that jumps to another mode (a look-alike view, a weak network) cannot throw
    away a pose the depth confirmed;
@@ -44,7 +47,7 @@ import numpy as np
 
 from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
-from selfpose.estimation.rbpf import PoseRBPF
+from selfpose.estimation.rbpf import PoseRBPF, with_depth
 from selfpose.geometry import invert
 
 TRACK_STAGES = ("motion", "segmentation", "filter", "verification", "reinitialization")
@@ -82,6 +85,12 @@ class Track:
     reinitializations: int = 0
     started_by: str = ""  # how the current track began: the initialization's method ("detection", "global")
     T_base_obj: np.ndarray | None = None  # the last pose the gate passed, in the robot's base frame
+    T_base_shape: np.ndarray | None = None  # the last pose that passed at least the shape check (carried while T_base_obj is None)
+
+    @property
+    def carried(self) -> np.ndarray | None:
+        """The base-frame pose carried to the next frame: the last verified one, else the last shape-only one."""
+        return self.T_base_obj if self.T_base_obj is not None else self.T_base_shape
 
 
 @dataclass
@@ -125,17 +134,26 @@ class PoseTracker:
         for p in poses:
             self.tracks[p.name] = self._new_track(p, K)
 
-    def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0, T_base_obj: np.ndarray | None = None) -> Track:
-        """A track from an initialized ``pose``; ``T_base_obj`` is the object's verified base-frame pose so far (kept unless this one passed)."""
-        f = None
-        if pose.T_cam_obj is not None:
-            self._starts += 1
-            f = self.initializer.make_filter(pose.name, seed=self.seed * 100_003 + self._starts, settings=self._filter_settings)
-            f.init_at(pose.T_cam_obj, K, spread_px=self.settings.start_spread_px, spread_m=self.settings.start_spread_m)
-        failures = 0 if pose.accepted else self.settings.lost_after if pose.T_cam_obj is None else 1
+    def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0, T_base_obj: np.ndarray | None = None,
+                   T_base_shape: np.ndarray | None = None) -> Track:
+        """A track from an initialized ``pose``; ``T_base_obj``, ``T_base_shape``: the object's verified and shape-only base-frame poses so far (kept unless this one passed)."""
         if pose.accepted:
             T_base_obj = self._T_base_cam @ pose.T_cam_obj
-        return Track(pose.name, f, pose, failures=failures, reinitializations=reinitializations, started_by=pose.method, T_base_obj=T_base_obj)
+        if pose.shape_passed:
+            T_base_shape = self._T_base_cam @ pose.T_cam_obj
+        tr = Track(pose.name, None, pose, failures=0 if pose.accepted else self.settings.lost_after if pose.T_cam_obj is None else 1,
+                   reinitializations=reinitializations, started_by=pose.method, T_base_obj=T_base_obj, T_base_shape=T_base_shape)
+        if pose.T_cam_obj is not None:
+            tr.filter = self._make_filter(tr)
+            tr.filter.init_at(pose.T_cam_obj, K, spread_px=self.settings.start_spread_px, spread_m=self.settings.start_spread_m)
+        return tr
+
+    def _make_filter(self, tr: Track) -> PoseRBPF:
+        """A fresh filter for ``tr``: RGB-D where the object's colour never passed but its shape did (colour alone cannot follow it)."""
+        self._starts += 1
+        shape_only = tr.T_base_obj is None and tr.T_base_shape is not None
+        settings = with_depth(self._filter_settings) if shape_only else self._filter_settings
+        return self.initializer.make_filter(tr.name, seed=self.seed * 100_003 + self._starts, settings=settings)
 
     @property
     def names(self) -> list[str]:
@@ -189,8 +207,7 @@ class PoseTracker:
                 r, tr = results[n], self.tracks[n]
                 if n in out.carried:  # the particles follow the winner
                     if tr.filter is None:  # lost, and found again where it was verified
-                        self._starts += 1
-                        tr.filter = init.make_filter(n, seed=self.seed * 100_003 + self._starts, settings=self._filter_settings)
+                        tr.filter = self._make_filter(tr)
                     tr.filter.init_at(r.T_cam_obj, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
                 elif s.follow_refinement and r.accepted and r.T_filter is not None:
                     tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
@@ -201,6 +218,8 @@ class PoseTracker:
             tr.failures = 0 if results[n].accepted else tr.failures + 1
             if results[n].accepted:
                 tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
+            if results[n].shape_passed:
+                tr.T_base_shape = T_base_cam @ results[n].T_cam_obj
         if s.verify:
             self._reinitialize(out, results, rgb, depth, K, hints)
         out.poses = results
@@ -212,7 +231,7 @@ class PoseTracker:
         Returns the names whose carried pose won. A filter's pose that won is then checked
         against the carried winners for interpenetration (it fails if it sits inside one).
         """
-        carried = {n: invert(T_base_cam) @ tr.T_base_obj for n, tr in self.tracks.items() if tr.T_base_obj is not None}
+        carried = {n: invert(T_base_cam) @ tr.carried for n, tr in self.tracks.items() if tr.carried is not None}
         if not carried:
             return []
         candidates = dict(results)
@@ -240,7 +259,7 @@ class PoseTracker:
         fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget, fixed=tracked)
         for p in fresh:
             old = self.tracks[p.name]
-            self.tracks[p.name] = self._new_track(p, K, old.reinitializations + 1, old.T_base_obj)
+            self.tracks[p.name] = self._new_track(p, K, old.reinitializations + 1, old.T_base_obj, old.T_base_shape)
             results[p.name] = p
         out.reinitialized = lost
         out.times["reinitialization"] = time.perf_counter() - t0
@@ -249,14 +268,16 @@ class PoseTracker:
 def better_candidate(filtered: ObjectPose, carried: ObjectPose, switch_margin_m: float = 0.001) -> ObjectPose:
     """The tracker's rule between the filter's refined pose and the carried verified one (both gated on the same frame).
 
-    A pose the gate passed beats one it failed. Between two passed poses the carried
-    one stays unless the filter's depth error e is lower by ``switch_margin_m`` metres:
-    in a static scene the carried pose is what the depth confirmed before, so the filter
-    must explain the new depth clearly better to replace it. When both failed, the
-    filter's stands (its failure counts toward re-initialization).
+    A pose the gate passed beats one that passed only the shape check, which beats one
+    that failed both (:attr:`Verdict.rank`). Between two of the same rank the carried one
+    stays unless the filter's depth error e is lower by ``switch_margin_m`` metres: in a
+    static scene the carried pose is what the depth confirmed before, so the filter must
+    explain the new depth clearly better to replace it. When both failed, the filter's
+    stands (its failure counts toward re-initialization).
     """
-    if filtered.accepted != carried.accepted:
-        return filtered if filtered.accepted else carried
-    if not carried.accepted:
+    rf, rc = filtered.verdict.rank, carried.verdict.rank
+    if rf != rc:
+        return filtered if rf > rc else carried
+    if rc == 0:
         return filtered
     return filtered if filtered.verdict.depth_error_m < carried.verdict.depth_error_m - switch_margin_m else carried
