@@ -20,7 +20,8 @@ from pathlib import Path
 
 from selfpose.evaluate.experiments import table1
 from selfpose.evaluate.heldout import HeldoutSettings
-from selfpose.evaluate.main_job import RUN_FILE, MainJob, RunSettings
+from selfpose.evaluate.job import SimulatedRun
+from selfpose.pipeline.job import RUN_FILE, MainJob, RunSettings
 
 
 def main() -> None:
@@ -32,11 +33,11 @@ def main() -> None:
     raw = json.loads((args.run / RUN_FILE).read_text())
     s = raw["settings"]
     settings = RunSettings(**{**s, "shares": tuple(s["shares"]), "particle_counts": tuple(s["particle_counts"]), "heldout": HeldoutSettings(**s["heldout"])})
-    job = MainJob(args.run, raw["profile"], settings=settings, say=print)
+    job = MainJob(args.run, SimulatedRun.harness(), raw["profile"], settings=settings, say=print)
     job.settings = replace(settings, shares=tuple(sorted(set(args.shares))))  # this script's shares; run.json keeps the run's
     t0 = time.perf_counter()
     job._splits()
-    section = table1(args.run, job.labelled_sets(), job.heldout_root, say=print)
+    section = table1(args.run, job.harness.labelled_sets(), job.heldout_root, say=print)
     print(f"\n{section.tables[0].title} ({time.perf_counter() - t0:.0f} s)")
     table = section.tables[0]
     print(" | ".join(table.columns))

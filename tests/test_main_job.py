@@ -8,11 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from selfpose.evaluate.main_job import MainJob, RunSettings
+from selfpose.evaluate.job import SimulatedRun
 from selfpose.evaluate.results import read_sections
+from selfpose.pipeline.job import MainJob, RunSettings
 
-STAGE_METHODS = {"_gallery": "gallery", "_catalog": "catalog", "_synthetic": "synthetic", "_heldout": "heldout", "_splits": "splits", "_table1": "table1", "_gap": "gap",
-                 "_poses": "poses", "_grasping": "grasping", "_example": "example", "_labels": "labels", "_report": "report"}
+JOB_STAGES = {"_catalog": "catalog", "_synthetic": "synthetic", "_splits": "splits"}  # the pipeline's, on MainJob
+HARNESS_STAGES = {"gallery": "gallery", "heldout": "heldout", "table1": "table1", "gap": "gap", "poses": "poses", "grasping": "grasping",
+                  "example": "example", "labels": "labels", "report": "report"}  # the evaluation's, on SimulatedRun
+
+
+def _job(path, settings):
+    return MainJob(path, SimulatedRun.harness(), "quick", settings=settings, say=lambda _: None)
 
 
 def _recording(monkeypatch, calls: list[str], interrupt: str | None = None):
@@ -25,10 +31,13 @@ def _recording(monkeypatch, calls: list[str], interrupt: str | None = None):
             calls.append(name)
         return work
 
-    for method, stage in STAGE_METHODS.items():
+    for method, stage in JOB_STAGES.items():
         monkeypatch.setattr(MainJob, method, make(stage))
-    for method, stage in (("_collect", "collect"), ("_finetune", "finetune"), ("_evaluate_round", "evaluate")):
+    for method, stage in HARNESS_STAGES.items():
+        monkeypatch.setattr(SimulatedRun, method, make(stage))
+    for method, stage in (("_collect", "collect"), ("_finetune", "finetune")):
         monkeypatch.setattr(MainJob, method, make(stage))
+    monkeypatch.setattr(SimulatedRun, "evaluate_round", make("evaluate"))
 
 
 def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, monkeypatch):
@@ -36,25 +45,25 @@ def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, mo
     calls: list[str] = []
     _recording(monkeypatch, calls, interrupt="finetune-1")
     with pytest.raises(KeyboardInterrupt):
-        MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
+        _job(tmp_path / "run", settings).run()
     assert calls == ["catalog", "synthetic", "heldout", "collect-1"]
     recorded = json.loads((tmp_path / "run" / "run.json").read_text())
     assert list(recorded["stages"]) == calls and all(v >= 0 for v in recorded["stages"].values())
 
     calls.clear()
     _recording(monkeypatch, calls)
-    MainJob(tmp_path / "run", "quick", settings=settings, say=lambda _: None).run()
+    _job(tmp_path / "run", settings).run()
     assert calls == ["finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2", "splits", "table1", "gap", "poses", "grasping", "example", "gallery", "labels", "report"]
 
     # a run folder is not reused with other settings
     with pytest.raises(ValueError, match="other settings"):
-        MainJob(tmp_path / "run", "quick", settings=RunSettings(rounds=3), say=lambda _: None)
+        _job(tmp_path / "run", RunSettings(rounds=3))
 
 
 def test_loop_and_experiment_run_only_what_they_need(tmp_path, monkeypatch):
     calls: list[str] = []
     _recording(monkeypatch, calls)
-    job = MainJob(tmp_path / "run", "quick", settings=RunSettings(rounds=2), say=lambda _: None)
+    job = _job(tmp_path / "run", RunSettings(rounds=2))
     job.run_rounds()
     assert calls == ["catalog", "synthetic", "heldout", "collect-1", "finetune-1", "evaluate-1", "collect-2", "finetune-2", "evaluate-2"]
     calls.clear()

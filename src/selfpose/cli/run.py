@@ -20,7 +20,8 @@ SeedOption = Annotated[int, typer.Option("--seed", min=0, help="Seed of the netw
 def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 0):
     from dataclasses import replace
 
-    from selfpose.evaluate.main_job import MainJob, run_settings
+    from selfpose.evaluate.job import SimulatedRun
+    from selfpose.pipeline.job import MainJob, run_settings
     from selfpose.train.profiles import PROFILES, get_profile
 
     if profile not in PROFILES:
@@ -31,7 +32,7 @@ def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 
     if rounds is not None:
         settings = replace(settings, rounds=rounds)
     try:
-        return MainJob(out, replace(get_profile(profile), seed=seed), settings=settings, cache_dir=cache, say=typer.echo)
+        return MainJob(out, SimulatedRun.harness(), replace(get_profile(profile), seed=seed), settings=settings, cache_dir=cache, say=typer.echo)
     except ValueError as e:
         raise UserError(str(e)) from e
 
@@ -66,7 +67,7 @@ def experiment(
     cache: CacheOption = None,
 ) -> None:
     """One of the paper's experiments on the held-out scenes (running what it needs first); its section under --out/results."""
-    from selfpose.evaluate.main_job import EXPERIMENTS
+    from selfpose.evaluate.job import EXPERIMENTS
 
     if name not in EXPERIMENTS:
         raise UserError(f"unknown experiment {name!r}; choose one of {', '.join(EXPERIMENTS)}")
