@@ -34,13 +34,18 @@ def _truth(world, names):
     return {n: world.oracle.T_cam_obj(by_name[n]) for n in names if n in by_name}
 
 
-class OracleInitializer:
-    """Initialization that returns the true poses, except for the names in ``fail`` (which fail ``fail_times`` times)."""
+SHAPE_ONLY = Verdict(False, 0.2, 0.002, 100, "similarity 0.20 < 0.5", shape=True)  # colour fails, depth confirms
 
-    def __init__(self, world, fail: tuple[str, ...] = (), fail_times: int = 10**9):
+
+class OracleInitializer:
+    """Initialization that returns the true poses, except for the names in ``fail`` (which fail ``fail_times`` times);
+    ``shape_only`` names get their true pose with a verdict whose colour failed and shape passed (a product update)."""
+
+    def __init__(self, world, fail: tuple[str, ...] = (), fail_times: int = 10**9, shape_only: tuple[str, ...] = ()):
         self.world = world
         self.fail = set(fail)
         self.fail_times = fail_times
+        self.shape_only = set(shape_only)
         self.calls = 0
 
     def __call__(self, rgb, depth, K, names, hints=None, settings=None):
@@ -50,17 +55,21 @@ class OracleInitializer:
         for n in names:
             if n in self.fail and self.calls <= self.fail_times:
                 out.append(ObjectPose(n, None, Verdict.failed("told to fail"), attempts=1, method="detection"))
+            elif n in self.shape_only:
+                out.append(ObjectPose(n, truth[n], SHAPE_ONLY, attempts=2, method="global"))
             else:
                 out.append(ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), attempts=1, method="detection"))
         return out
 
 
 class OracleTracker:
-    """Tracking that reports the true poses of every frame, each accepted; ``fail`` objects fail every other frame, 5 cm off."""
+    """Tracking that reports the true poses of every frame, each accepted; ``fail`` objects fail every other frame, 5 cm off;
+    ``shape_only`` objects come with shape-only verdicts (colour failed, depth confirmed)."""
 
-    def __init__(self, world, fail: tuple[str, ...] = ()):
+    def __init__(self, world, fail: tuple[str, ...] = (), shape_only: tuple[str, ...] = ()):
         self.world = world
         self.fail = set(fail)
+        self.shape_only = set(shape_only)
         self.tracks: dict[str, Track] = {}
         self.updates = 0
 
@@ -70,7 +79,7 @@ class OracleTracker:
     def update(self, rgb, depth, K, T_base_cam, hints=None):
         truth = _truth(self.world, self.tracks)
         self.updates += 1
-        poses = {n: ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
+        poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
         for n in self.fail & set(poses):
             if self.updates % 2 == 0:
                 off = truth[n].copy()
@@ -81,13 +90,13 @@ class OracleTracker:
         return TrackedFrame(poses=poses)
 
 
-def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), fail_times=10**9, on_frame=None, track_fail=()) -> Collector:
+def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), fail_times=10**9, on_frame=None, track_fail=(), shape_only=()) -> Collector:
     from selfpose.objects.catalog import Catalog
 
     catalog = Catalog()
     models = {n: catalog.get(n) for n in ("foam_brick", "tomato_soup_can")}
-    return Collector(world.robot, world.camera, world.workspace, OracleInitializer(world, fail, fail_times), None, settings,
-                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world, track_fail), renderer=renderer)
+    return Collector(world.robot, world.camera, world.workspace, OracleInitializer(world, fail, fail_times, shape_only), None, settings,
+                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world, track_fail, shape_only), renderer=renderer)
 
 
 def settings(scenes: int) -> CollectSettings:

@@ -20,7 +20,7 @@ import pytest
 from collect_doubles import SMALL_POLICY, oracle_collector, settings, small_world_config
 
 from selfpose.collect.loop import RUN_LOG, CollectError, Curriculum, read_run_log
-from selfpose.data.bop import dataset_scenes, dataset_stats, read_mask, read_scene_camera, read_scene_gt, read_scene_gt_info
+from selfpose.data.bop import dataset_scenes, dataset_stats, object_names, read_mask, read_scene_camera, read_scene_gt, read_scene_gt_info
 from selfpose.world.factory import make_world
 
 TESTS = Path(__file__).parent
@@ -94,6 +94,40 @@ def test_frames_the_single_frame_gate_failed_receive_fused_labels_whose_masks_ma
         true, saved = truth.mask(inst), read_mask(scene, image_id, 0, visible=True)
         assert (saved & true).sum() / (saved | true).sum() > 0.8, (image_id, failed[image_id])
         assert np.linalg.norm(label["T_cam_obj"][:3, 3] - truth.T_cam_obj[inst][:3, 3]) < 0.005
+
+
+def test_an_object_colour_never_passes_is_labelled_only_through_fusion_by_depth_and_silhouette(world, tmp_path):
+    """The can's look differs from its model (every verdict shape-only): no human intervention, fusion labels it, per-frame labels never do."""
+    from dataclasses import replace
+
+    seen = []
+    collector = oracle_collector(world, replace(settings(2), curriculum=Curriculum(single_object_scenes=0, interactions_per_setup=0)),
+                                 shape_only=("tomato_soup_can",), on_frame=lambda f, tracked, saved: saved and seen.append(world.oracle.truth(f)))
+    summary = collector.run(tmp_path / "ds", ["foam_brick", "tomato_soup_can"], progress=False, per_frame_out=tmp_path / "per_frame")
+    records = read_run_log(tmp_path / "ds")
+    assert summary.interventions == 0 and all(not r.initialization["tomato_soup_can"]["accepted"] and r.initialization["tomato_soup_can"]["shape"] for r in records)
+    visible = [r for r in records if r.fusion["tomato_soup_can"]["seen"]]  # in one scene the brick hides the can from every view
+    assert visible and all(r.fusion["tomato_soup_can"]["fused"] and r.fusion["tomato_soup_can"]["shape_only"] for r in visible)
+    assert all(r.instances["tomato_soup_can"] == r.fusion["tomato_soup_can"]["labelled"] >= 0.8 * r.saved_images for r in visible)
+    assert all(r.fusion["foam_brick"]["fused"] and not r.fusion["foam_brick"]["shape_only"] for r in records)
+    assert dataset_stats(tmp_path / "per_frame").instances == 0  # no frame where every object's own pose passed
+    scene = dataset_scenes(tmp_path / "ds")[0]
+    gt, names = read_scene_gt(scene), object_names(tmp_path / "ds")
+    for image_id, truth in zip(sorted(gt), seen):
+        for k, label in enumerate(gt[image_id]):
+            if names[label["obj_id"]] != "tomato_soup_can":
+                continue
+            inst = next(i for i, n in truth.names.items() if n == "tomato_soup_can")
+            assert np.linalg.norm(label["T_cam_obj"][:3, 3] - truth.T_cam_obj[inst][:3, 3]) < 0.005
+            saved, true = read_mask(scene, image_id, k, visible=True), truth.mask(inst)
+            assert (saved & true).sum() / (saved | true).sum() > 0.8
+    # the same views, with fusion's silhouette check asking more than the can shows: refused, and the run log says why
+    strict = oracle_collector(world, replace(settings(2), curriculum=Curriculum(single_object_scenes=0, interactions_per_setup=0),
+                                             fusion=replace(settings(2).fusion, silhouette_min_iou=1.01)), shape_only=("tomato_soup_can",))
+    strict.run(tmp_path / "strict", ["foam_brick", "tomato_soup_can"], progress=False)
+    record = read_run_log(tmp_path / "strict")[visible[0].index]
+    assert record.fusion["tomato_soup_can"]["seen"] and not record.fusion["tomato_soup_can"]["fused"]
+    assert "silhouette" in record.fusion["tomato_soup_can"]["reason"] and "tomato_soup_can" not in record.instances
 
 
 def _run_killed_at(pause: str, out, tmp_path, scenes: int = 2) -> None:
