@@ -1,16 +1,19 @@
 """Objects the synthetic networks cannot see: what the loop labels of them, and what the gate's terms say about their poses.
 
-    .venv/bin/python benchmarks/bench_unseen.py --scenes 4 --out out/bench_unseen
+    .venv/bin/python benchmarks/bench_unseen.py --scenes 4 --out out/bench_unseen [--objects power_drill pudding_box]
 
-The quick profile's networks (segmentation trained for its five objects) plus
-auto-encoders and codebooks trained, as the quick profile trains them, for
-pudding_box and power_drill: the two objects whose world appearance is a
-product update of their catalog texture (docs/objects.md). The segmentation
-has no class for them, so every initialization is global, as the paper's
-curriculum does for single objects the segmentation misses. The loop runs
-single-object scenes of them (RGB-D filter); every initialization attempt is
-logged with the gate's terms (s, e, points) and the pose's true ADD-S, so the
-gate can be studied as a classifier for these objects.
+The quick profile's networks plus, for the named objects it lacks,
+auto-encoders and codebooks trained as the quick profile trains them:
+pudding_box and power_drill are the two objects whose world appearance is a
+product update of their catalog texture (docs/objects.md). An object outside
+the profile has no segmentation class, so every initialization is global, as
+the paper's curriculum does for single objects the segmentation misses; one in
+the profile (pudding_box since it joined) has a class trained on its catalog
+look. The loop runs single-object scenes of them as collection does (scene
+fusion, shape-only candidates where colour fails); every initialization
+attempt is logged with the gate's terms (s, e, points, the shape check) and the
+pose's true ADD-S, so the gate can be studied as a classifier for these
+objects, and the saved labels are scored against the truth.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from selfpose.estimation.initialization import InitSettings, PoseInitializer
 from selfpose.estimation.rbpf import with_depth
 from selfpose.estimation.tracking import PoseTracker
 from selfpose.evaluate.estimation import match_truth
+from selfpose.evaluate.labels import TRUTH_LOG, label_errors
 from selfpose.objects.catalog import Catalog
 from selfpose.perception.codebook import cached_codebook
 from selfpose.perception.models import load_autoencoder
@@ -44,11 +48,13 @@ from selfpose.world.factory import make_world
 UNSEEN = ("pudding_box", "power_drill")
 
 
-def perception_with_unseen(catalog, renderer):
+def perception_with_unseen(catalog, renderer, objects=UNSEEN):
     prof = get_profile("quick")
     base = load_perception(prof, catalog, renderer=renderer)
     models, nets, books = {}, {}, {}
-    for n in UNSEEN:
+    for n in objects:
+        if n in base.models:
+            continue
         model = catalog.get(n)
         net, _ = load_autoencoder(autoencoder_checkpoint(prof, model), expect_meta=autoencoder_meta(model, prof.autoencoder, prof.seed))
         models[n], nets[n] = model, net
@@ -62,6 +68,7 @@ def main() -> None:
     ap.add_argument("--out", default="out/bench_unseen")
     ap.add_argument("--rgb", action="store_true", help="RGB filter instead of RGB-D")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--objects", nargs="+", default=list(UNSEEN))
     ap.add_argument("--json")
     args = ap.parse_args()
     out = Path(args.out)
@@ -70,7 +77,7 @@ def main() -> None:
     catalog = Catalog()
     attempts = []
     with Renderer() as renderer:
-        perception = perception_with_unseen(catalog, renderer)
+        perception = perception_with_unseen(catalog, renderer, args.objects)
         settings = InitSettings() if args.rgb else replace(InitSettings(), filter=with_depth(InitSettings().filter))
         with make_world(WorldConfig(seed=args.seed), catalog) as world, PoseInitializer(perception, settings, renderer=renderer) as init:
             def logged(rgb, depth, K, names, hints=None, settings=None):
@@ -79,23 +86,25 @@ def main() -> None:
                 for p in poses:
                     truth = {1: frame_truth[p.name]} if p.name in frame_truth else {}
                     e = match_truth(p.name, p.T_cam_obj, truth, dict.fromkeys(truth, p.name), perception.models[p.name])[1]
-                    attempts.append({"name": p.name, "accepted": p.accepted, "hint": bool(hints), "method": p.method, "attempts": p.attempts, "s": p.verdict.similarity,
+                    attempts.append({"name": p.name, "accepted": p.accepted, "shape": p.verdict.shape, "hint": bool(hints), "method": p.method,
+                                     "attempts": p.attempts, "s": p.verdict.similarity,
                                      "e_m": p.verdict.depth_error_m, "points": p.verdict.points, "reason": p.verdict.reason, "add_s_m": e.add_s_m})
                 return poses
 
             cs = CollectSettings(scenes=args.scenes, curriculum=Curriculum(single_object_scenes=args.scenes), interaction="none", seed=args.seed,
                                  policy=replace(DEFAULT_POLICY, frame_step_deg=20.0))
-            labels = defaultdict(list)
+            out.mkdir(parents=True)
 
-            def on_frame(frame, tracked, saved):
+            def on_frame(frame, tracked, saved):  # the truth of every saved frame, paired with the saved labels afterwards
                 if saved:
                     truth = world.oracle.truth(frame)
-                    for n, p in tracked.poses.items():
-                        labels[n].append(match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m)
+                    with (out / TRUTH_LOG).open("a") as f:
+                        f.write(json.dumps({n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}) + "\n")
 
             collector = Collector(world.robot, world.camera, world.workspace, logged, None, cs, models=perception.models, renderer=renderer,
                                   tracker_factory=lambda seed: PoseTracker(init, cs.track, seed=seed), on_frame=on_frame)
-            summary = collector.run(out, list(UNSEEN))
+            summary = collector.run(out, list(args.objects))
+    labels = label_errors(out, catalog) or {}
     per = defaultdict(lambda: {"attempts": 0, "accepted": 0, "good_under_2cm": 0})
     for a in attempts:
         d = per[a["name"]]
@@ -107,7 +116,8 @@ def main() -> None:
               "per_object_attempts": dict(per), "attempts": attempts,
               "labels": {n: {"instances": len(v), "add_s_median_mm": round(float(np.median(v)) * 1000, 2), "under_1cm": round(float((np.array(v) < 0.01).mean()), 3),
                              "over_2cm": round(float((np.array(v) > 0.02).mean()), 3)} for n, v in labels.items()},
-              "scene_errors": [r.error for r in records]}
+              "scene_errors": [r.error for r in records],
+              "fusion": [{n: v for n, v in r.fusion.items() if not n.startswith("_")} for r in records]}
     good = [a for a in attempts if a["add_s_m"] < 0.02]
     result["good_poses"] = [{k: a[k] for k in ("name", "s", "e_m", "points", "add_s_m")} for a in good]
     print(json.dumps({k: v for k, v in result.items() if k != "attempts"}, indent=1, default=float))
