@@ -132,6 +132,8 @@ def test_an_object_no_view_verified_is_fused_from_its_shape_only_candidates_wher
     models, sdfs, views = _shape_only_views(renderer, scene, np.random.default_rng(5))
     for v in views:  # a wrong shape-only pose of the can: ignored, the can's colour candidates vote
         v.shape_candidates["tomato_soup_can"] = v.candidates["tomato_soup_can"] @ make_transform(np.eye(3), [0.04, 0.0, 0.0])
+    for i, shift in ((1, [0.05, 0.0, 0.0]), (2, [0.0, 0.05, 0.0])):  # colour passed two wrong poses by chance (s near its threshold)
+        views[i].candidates["cracker_box"] = views[i].shape_candidates["cracker_box"] @ make_transform(np.eye(3), shift)
     result = SceneFusion(models, sdfs, renderer)(views, NAMES)
     box, can = result.objects["cracker_box"], result.objects["tomato_soup_can"]
     assert box.fused and box.shape_only, box.reason

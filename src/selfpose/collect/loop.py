@@ -331,7 +331,7 @@ class Collector:
         failed = [p for p in poses if not p.accepted]
         if failed:
             record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" + (" (shape passed)" * p.verdict.shape) for p in failed)
-        if len(failed) < len(poses):
+        if any(p.accepted or (self._shape_labels and p.shape_passed) for p in poses):
             # the others are initialized again from the way points while the sweep goes on
             self._track(names, poses, frame, views, writer, record, times, bar)
         if self.interactor is not None and s.interaction != "none":
@@ -342,6 +342,11 @@ class Collector:
             times["interaction"] = time.perf_counter() - t0
         times["total"] = time.perf_counter() - t_start
         return record
+
+    @property
+    def _shape_labels(self) -> bool:
+        """Whether poses that only depth confirms can become labels (through scene fusion's shape-only path)."""
+        return self.settings.labels == "fused" and self.settings.fusion.shape_only
 
     def _interaction_kind(self, index: int) -> str:
         k = self.settings.interaction
@@ -375,8 +380,7 @@ class Collector:
                 for p in poses
             }
             # a pose the depth confirms while colour fails goes on as a shape-only candidate: scene fusion judges it
-            usable = s.labels == "fused" and s.fusion.shape_only
-            if all(p.accepted or (usable and p.shape_passed) for p in poses) or record.interventions >= s.max_interventions:
+            if all(p.accepted or (self._shape_labels and p.shape_passed) for p in poses) or record.interventions >= s.max_interventions:
                 return poses, frame
             # a person shuffles the table for the robot, as in the paper
             record.failed_tries.append({p.name: p.verdict.reason for p in poses if not p.accepted})
@@ -468,7 +472,7 @@ class Collector:
         if self.settings.labels == "per_frame":
             return [(f.T_base_cam, [(n, t.poses[n].T_cam_obj) for n in names] if t.all_accepted else []) for f, t, _ in swept]
         views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.accepted},
-                           {n: p.T_cam_obj for n, p in t.poses.items() if p.verdict.shape and not p.accepted}, foreground)
+                           {n: p.T_cam_obj for n, p in t.poses.items() if p.verdict.shape}, foreground)
                  for f, t, foreground in swept]
         result = self._fusion(writer)(views, names)
         for n, o in result.objects.items():

@@ -21,10 +21,14 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    ``min_inlier_share`` of the candidates (no majority, no label), and inlier
    views whose directions, seen from the object, span at least
    ``min_spread_deg`` (a wrong pose can fit a narrow fan of views);
-   an object that no view's gate passed (its look differs from its model: colour
-   fails at every pose) votes instead over the views whose pose passed the shape
-   check alone (:func:`selfpose.estimation.evaluation.shape_check`): a
-   **shape-only** object, accepted only as below, with its silhouette too;
+   an object colour cannot judge votes instead over every view whose pose passed
+   the shape check (:func:`selfpose.estimation.evaluation.shape_check`: depth
+   alone), as a **shape-only** object, accepted only as below and with its
+   silhouette too. Colour cannot judge an object in a scene when its colour
+   candidates gave no accepted consensus and they are fewer than
+   ``max_colour_share`` of its shape candidates (a look that differs from the
+   model, a product update, puts colour's s near the threshold at every pose, so
+   it passes a few poses, right and wrong, by chance);
 3. **one joint refinement** of every accepted object's base-frame pose against
    the depth of all its inlier views, with a small correction of every view's
    camera pose, shared by all objects of that view: one correction C that every
@@ -97,7 +101,8 @@ class FusionSettings:
     min_visible_px: int = 80  # fewer visible rendered pixels: the object does not count as seen in that view
     min_explained_share: float = 0.8  # of the views that verified an object (its inliers), the share its fused pose must explain
     shape_points: int = 300  # model points for the shape distance
-    shape_only: bool = True  # objects no view's gate passed vote over the views that passed their shape check
+    shape_only: bool = True  # objects colour cannot judge vote over the views that passed their shape check
+    max_colour_share: float = 0.5  # ... when their colour candidates gave no consensus and are fewer than this share of them
     silhouette_min_iou: float = 0.7  # a shape-only object's rendered silhouette against the foreground blobs it touches, per view
 
 
@@ -107,7 +112,7 @@ class SceneView:
 
     ``candidates`` maps object names to the ``T_cam_obj`` (4, 4) that the single-frame
     gate passed in this view (objects it failed are absent); ``shape_candidates`` those
-    that passed only the shape check (depth alone; colour failed). ``foreground`` (H, W)
+    that passed the shape check (depth alone), whatever colour said. ``foreground`` (H, W)
     bool: the pixels standing on the table (None: unknown; then no shape-only object is
     explained in this view).
     """
@@ -250,12 +255,17 @@ class SceneFusion:
     def vote(self, name: str, views: Sequence[SceneView]) -> FusedObject:
         """Steps 1 and 2 for one object: the consensus of its candidates and whether it is accepted (a :class:`FusedObject` before refinement)."""
         s = self.settings
-        idx = [i for i, v in enumerate(views) if name in v.candidates]
-        shape_only = not idx and s.shape_only
-        if shape_only:
-            idx = [i for i, v in enumerate(views) if name in v.shape_candidates]
+        colour = self._vote(name, views, shape_only=False)
+        shaped = sum(name in v.shape_candidates for v in views)
+        if s.shape_only and not colour.fused and shaped and colour.candidates < s.max_colour_share * shaped:
+            return self._vote(name, views, shape_only=True)
+        return colour
+
+    def _vote(self, name: str, views: Sequence[SceneView], shape_only: bool) -> FusedObject:
+        s = self.settings
+        idx = [i for i, v in enumerate(views) if name in (v.shape_candidates if shape_only else v.candidates)]
         if not idx:
-            return FusedObject(name, None, 0, [], 0.0, reason="no view verified it, nor its shape")
+            return FusedObject(name, None, 0, [], 0.0, reason="no view verified it, nor its shape", shape_only=shape_only)
         poses = np.array([views[i].T_base_cam @ (views[i].shape_candidates if shape_only else views[i].candidates)[name] for i in idx])
         points = self.shape_points(name)
         best, inl = consensus(poses, points, s.inlier_m)
