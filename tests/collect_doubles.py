@@ -58,7 +58,7 @@ class OracleInitializer:
             elif n in self.shape_only:
                 out.append(ObjectPose(n, truth[n], SHAPE_ONLY, attempts=2, method="global"))
             else:
-                out.append(ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100), attempts=1, method="detection"))
+                out.append(ObjectPose(n, truth[n], Verdict(True, 1.0, 0.0, 100, shape=True), attempts=1, method="detection"))
         return out
 
 
@@ -79,7 +79,7 @@ class OracleTracker:
     def update(self, rgb, depth, K, T_base_cam, hints=None):
         truth = _truth(self.world, self.tracks)
         self.updates += 1
-        poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100), method="detection") for n in self.tracks}
+        poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100, shape=True), method="detection") for n in self.tracks}
         for n in self.fail & set(poses):
             if self.updates % 2 == 0:
                 off = truth[n].copy()

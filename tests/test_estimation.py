@@ -412,8 +412,8 @@ def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_wi
     from selfpose.estimation.initialization import ObjectPose
     from selfpose.estimation.tracking import better_candidate
 
-    def pose(accepted, e):
-        return ObjectPose("x", np.eye(4), Verdict(accepted, 0.9, e, 100, "" if accepted else "failed"))
+    def pose(accepted, e):  # an accepted pose here passes the shape check too
+        return ObjectPose("x", np.eye(4), Verdict(accepted, 0.9, e, 100, "" if accepted else "failed", shape=accepted))
 
     assert better_candidate(pose(True, 0.004), carried := pose(False, 0.001)) is not carried  # passed beats failed
     assert better_candidate(pose(False, 0.001), carried := pose(True, 0.004)) is carried
@@ -428,6 +428,8 @@ def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_wi
     assert better_candidate(filtered := pose(True, 0.004), shaped(0.001)) is filtered  # passed beats shape-only
     assert better_candidate(shaped(0.0035), carried := shaped(0.004)) is carried  # same rank: the margin rule
     assert better_candidate(filtered := shaped(0.002), shaped(0.004)) is filtered
+    colour_only = ObjectPose("x", np.eye(4), Verdict(True, 0.55, 0.001, 100))  # colour passed, depth over the rendered object did not
+    assert better_candidate(colour_only, carried := shaped(0.004)) is carried and better_candidate(colour_only, pose(False, 0.001)) is colour_only
 
 
 def test_the_shape_check_confirms_a_pose_by_depth_alone_and_rejects_a_shifted_one(renderer, objects):
@@ -442,7 +444,7 @@ def test_the_shape_check_confirms_a_pose_by_depth_alone_and_rejects_a_shifted_on
         return evaluate_pose(rgb, depth, K, predicted, T_est, ren.rgb, ren.depth, ren.mask == 1, net, camera, blind)
 
     good = verdict(T, mask)
-    assert not good.accepted and good.reason.startswith("similarity") and good.shape and good.shape_passed and good.rank == 1
+    assert not good.accepted and good.reason.startswith("similarity") and good.shape and good.shape_passed and good.rank == 2
     # the segmentation elsewhere (an object it takes for another): the shape check asks only the depth
     assert verdict(T, np.roll(mask, 80, axis=1)).shape
     shifted = verdict(_pose(T[:3, :3], T[:3, 3] + [0.05, 0, 0]), mask)

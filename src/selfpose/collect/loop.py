@@ -471,7 +471,7 @@ class Collector:
         """Per swept frame: the camera pose to store and its labels, (name, T_cam_obj), empty where the frame gets none."""
         if self.settings.labels == "per_frame":
             return [(f.T_base_cam, [(n, t.poses[n].T_cam_obj) for n in names] if t.all_accepted else []) for f, t, _ in swept]
-        views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.accepted},
+        views = [SceneView(f.depth, f.K, f.T_base_cam, {n: p.T_cam_obj for n, p in t.poses.items() if p.verdict.rank == 3},
                            {n: p.T_cam_obj for n, p in t.poses.items() if p.verdict.shape}, foreground)
                  for f, t, foreground in swept]
         result = self._fusion(writer)(views, names)

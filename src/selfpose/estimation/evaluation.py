@@ -89,8 +89,13 @@ class Verdict:
 
     @property
     def rank(self) -> int:
-        """2: passed the gate; 1: only its shape check (colour failed or could not judge); 0: neither."""
-        return 2 if self.accepted else 1 if self.shape else 0
+        """How much a pose is to be trusted: 3 passed the gate and the shape check; 2 the shape check only (colour failed);
+        1 the gate only (depth over the rendered pixels disagrees); 0 neither.
+
+        Depth over the whole rendered object outranks colour: where an object's look differs
+        from its model, colour passes wrong poses by chance (s near s*), depth does not.
+        """
+        return (2 * self.shape + self.accepted) if self.shape or self.accepted else 0
 
 
 def evaluate_pose(
@@ -150,13 +155,15 @@ def shape_check(depth: np.ndarray, rendered_depth: np.ndarray, rendered_mask: np
 
     An object whose look differs from its model (a product update) fails colour at every
     pose and may be segmented as something else or not at all, so this check asks only the
-    depth: at least ``min_points`` rendered pixels agree within ``margin_m``, they are at
-    least ``shape_min_agreement`` of the visible rendered pixels, and the mean clipped
-    |D − D̂| over them is at most e*. One frame cannot tell a right pose from a wrong one that
-    fits its depth; scene fusion decides on such candidates across views.
+    depth, over the visible rendered pixels where the camera measured depth (holes, a metal
+    lid's, count neither way): at least ``min_points`` of them agree within ``margin_m``,
+    they are at least ``shape_min_agreement`` of those pixels, and the mean clipped |D − D̂|
+    over them is at most e*. One frame cannot tell a right pose from a wrong one that fits
+    its depth; scene fusion decides on such candidates across views.
     """
-    error, share = depth_agreement(depth, rendered_depth, rendered_mask, settings.margin_m, settings.clip_m)
-    points = share * int(rendered_mask.sum())
+    measured = rendered_mask & (depth > 0)
+    error, share = depth_agreement(depth, rendered_depth, measured, settings.margin_m, settings.clip_m)
+    points = share * int(measured.sum())
     return bool(points >= settings.min_points and share >= max(settings.shape_min_agreement, settings.min_agreement) and error <= settings.max_depth_error_m)
 
 

@@ -3,8 +3,8 @@
 Between two interactions nothing on the table moves, so each object has one
 pose ``T_base_obj`` in the robot's base frame, seen from the 20–30 way points of
 the sweep, whose camera poses ``T_base_cam`` forward kinematics gives to a few
-millimetres. Each view whose single-frame gate passed the object gives a
-candidate ``T_base_cam · T_cam_obj``. A wrong pose that fits one frame's depth
+millimetres. Each view whose single-frame gate and shape check passed the
+object gives a candidate ``T_base_cam · T_cam_obj``. A wrong pose that fits one frame's depth
 does not fit views spread over 100° of azimuth; fusion uses that:
 
 1. **consensus**: the distance between two candidates is their shape distance
@@ -111,7 +111,7 @@ class SceneView:
     """One buffered frame of a static scene: depth (H, W) m, intrinsics K (3, 3), ``T_base_cam`` (4, 4) from forward kinematics.
 
     ``candidates`` maps object names to the ``T_cam_obj`` (4, 4) that the single-frame
-    gate passed in this view (objects it failed are absent); ``shape_candidates`` those
+    gate and the shape check passed in this view (objects they failed are absent); ``shape_candidates`` those
     that passed the shape check (depth alone), whatever colour said. ``foreground`` (H, W)
     bool: the pixels standing on the table (None: unknown; then no shape-only object is
     explained in this view).
@@ -131,13 +131,13 @@ class FusedObject:
 
     name: str
     T_base_obj: np.ndarray | None
-    candidates: int  # views whose gate passed it
+    candidates: int  # views whose candidate it voted over (gate and shape check; the shape check alone for a shape-only object)
     inliers: list[int]  # view indices agreeing with the consensus
     spread_deg: float  # of the inlier views' directions
     explained: list[int] = field(default_factory=list)  # views where the fused pose explains the depth (its labels)
     seen: int = 0  # views where the fused pose is visible
     reason: str = ""  # why it was refused ("" if fused)
-    shape_only: bool = False  # its candidates passed the shape check only (no view's gate passed it)
+    shape_only: bool = False  # it voted over the shape check alone (colour could not judge it in this scene)
 
     @property
     def fused(self) -> bool:

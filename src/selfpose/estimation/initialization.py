@@ -17,8 +17,10 @@ For every object the workspace named:
    with the RGB-D filter (the depth codebook weighs the particles' rotations),
    and its object stops after ``shape_attempts``: a look that differs from the
    model (a product update) fails colour at every pose, and scene fusion judges
-   such shape-only candidates across views. Each object keeps its best attempt
-   (passed, then shape-only, then the smaller depth error).
+   such shape-only candidates across views. A pose the gate passed whose shape
+   check failed (colour passed a wrong pose: depth over the rendered object
+   disagrees) is tried again too. Each object keeps its best attempt (by the
+   verdict's rank, :attr:`Verdict.rank`, then the smaller depth error).
 
 Returns per object its pose ``T_cam_obj``, the verdict (s, e, points, reason)
 and the time spent per stage.
@@ -187,7 +189,8 @@ class PoseInitializer:
                 if n not in best or _better_attempt(r.verdict, best[n][1]):
                     best[n] = (r.T_cam_obj, r.verdict, r.T_filter, r.filter_score, r.method)
             evaluated = pending
-            pending = [n for n in pending if not results[n].accepted and results[n].attempts < (cfg.shape_attempts if best[n][1].shape else cfg.max_attempts)
+            # done when the gate and the shape check both passed; a shape-only best stops after shape_attempts
+            pending = [n for n in pending if results[n].verdict.rank < 3 and results[n].attempts < (cfg.shape_attempts if best[n][1].shape else cfg.max_attempts)
                        and results[n].total_time < cfg.time_budget_s and results[n].T_cam_obj is not None]
             for n in evaluated:
                 r = results[n]

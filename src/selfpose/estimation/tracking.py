@@ -16,12 +16,13 @@ pose ``T_base_cam`` from forward kinematics:
    an object's last verified pose, kept in the base frame and brought into the
    new camera by forward kinematics, is a second candidate. All carried poses
    are rendered together, refined and gated as the filter's were, and per
-   object the better one wins (:func:`better_candidate`): a pose the gate
-   passed beats one that passed only the shape check (depth alone, colour
-   failing), which beats one that failed both; between two of the same rank the
-   carried one stays unless the filter's depth error is lower by
-   ``switch_margin_m``. An object whose colour never passed carries its last
-   shape-only pose instead, and its filter weighs depth (RGB-D). When the
+   object the better one wins (:func:`better_candidate`): by the verdict's rank
+   (the gate and the shape check passed, then the shape check alone, then the
+   gate alone, then neither: depth over the whole rendered object outranks
+   colour); between two of the same rank the carried one stays unless the
+   filter's depth error is lower by ``switch_margin_m``. The carried pose is the
+   last that passed both; an object that has none carries its last shape-only
+   pose instead, and its filter weighs depth (RGB-D). When the
    carried pose wins, the particles start again around it, so one filter step
    that jumps to another mode (a look-alike view, a weak network) cannot throw
    away a pose the depth confirmed;
@@ -84,8 +85,8 @@ class Track:
     failures: int = 0  # consecutive failed evaluations
     reinitializations: int = 0
     started_by: str = ""  # how the current track began: the initialization's method ("detection", "global")
-    T_base_obj: np.ndarray | None = None  # the last pose the gate passed, in the robot's base frame
-    T_base_shape: np.ndarray | None = None  # the last pose that passed at least the shape check (carried while T_base_obj is None)
+    T_base_obj: np.ndarray | None = None  # the last pose that passed the gate and the shape check, in the robot's base frame
+    T_base_shape: np.ndarray | None = None  # the last pose that passed the shape check (carried while T_base_obj is None)
 
     @property
     def carried(self) -> np.ndarray | None:
@@ -137,9 +138,9 @@ class PoseTracker:
     def _new_track(self, pose: ObjectPose, K: np.ndarray, reinitializations: int = 0, T_base_obj: np.ndarray | None = None,
                    T_base_shape: np.ndarray | None = None) -> Track:
         """A track from an initialized ``pose``; ``T_base_obj``, ``T_base_shape``: the object's verified and shape-only base-frame poses so far (kept unless this one passed)."""
-        if pose.accepted:
+        if pose.verdict.rank == 3:
             T_base_obj = self._T_base_cam @ pose.T_cam_obj
-        if pose.shape_passed:
+        if pose.verdict.shape:
             T_base_shape = self._T_base_cam @ pose.T_cam_obj
         tr = Track(pose.name, None, pose, failures=0 if pose.accepted else self.settings.lost_after if pose.T_cam_obj is None else 1,
                    reinitializations=reinitializations, started_by=pose.method, T_base_obj=T_base_obj, T_base_shape=T_base_shape)
@@ -216,9 +217,9 @@ class PoseTracker:
         for n, tr in self.tracks.items():
             tr.pose = results[n]
             tr.failures = 0 if results[n].accepted else tr.failures + 1
-            if results[n].accepted:
+            if results[n].verdict.rank == 3:
                 tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
-            if results[n].shape_passed:
+            if results[n].verdict.shape:
                 tr.T_base_shape = T_base_cam @ results[n].T_cam_obj
         if s.verify:
             self._reinitialize(out, results, rgb, depth, K, hints)
@@ -268,8 +269,8 @@ class PoseTracker:
 def better_candidate(filtered: ObjectPose, carried: ObjectPose, switch_margin_m: float = 0.001) -> ObjectPose:
     """The tracker's rule between the filter's refined pose and the carried verified one (both gated on the same frame).
 
-    A pose the gate passed beats one that passed only the shape check, which beats one
-    that failed both (:attr:`Verdict.rank`). Between two of the same rank the carried one
+    The higher :attr:`Verdict.rank` wins (the gate and the shape check, the shape check
+    alone, the gate alone, neither). Between two of the same rank the carried one
     stays unless the filter's depth error e is lower by ``switch_margin_m`` metres: in a
     static scene the carried pose is what the depth confirmed before, so the filter must
     explain the new depth clearly better to replace it. When both failed, the filter's
