@@ -80,8 +80,8 @@ def main() -> None:
         perception = perception_with_unseen(catalog, renderer, args.objects)
         settings = InitSettings() if args.rgb else replace(InitSettings(), filter=with_depth(InitSettings().filter))
         with make_world(WorldConfig(seed=args.seed), catalog) as world, PoseInitializer(perception, settings, renderer=renderer) as init:
-            def logged(rgb, depth, K, names, hints=None, settings=None):
-                poses = init(rgb, depth, K, names, hints=hints, settings=settings)
+            def logged(rgb, depth, K, names, hints=None, settings=None, support=None):
+                poses = init(rgb, depth, K, names, hints=hints, settings=settings, support=support)
                 frame_truth = {o.name: world.oracle.T_cam_obj(o.instance_id) for o in world.oracle.objects()}
                 for p in poses:
                     truth = {1: frame_truth[p.name]} if p.name in frame_truth else {}

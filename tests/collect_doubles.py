@@ -48,7 +48,7 @@ class OracleInitializer:
         self.shape_only = set(shape_only)
         self.calls = 0
 
-    def __call__(self, rgb, depth, K, names, hints=None, settings=None):
+    def __call__(self, rgb, depth, K, names, hints=None, settings=None, support=None):
         self.calls += 1
         truth = _truth(self.world, names)
         out = []
@@ -76,7 +76,7 @@ class OracleTracker:
     def start(self, poses, K, T_base_cam):
         self.tracks = {p.name: Track(p.name, None, p) for p in poses}
 
-    def update(self, rgb, depth, K, T_base_cam, hints=None):
+    def update(self, rgb, depth, K, T_base_cam, hints=None, table_z_m=None):
         truth = _truth(self.world, self.tracks)
         self.updates += 1
         poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100, shape=True), method="detection") for n in self.tracks}
@@ -118,12 +118,12 @@ class PausingTracker(OracleTracker):
         super().start(poses, K, T_base_cam)
         self.scenes, self.frames = self.scenes + 1, 0
 
-    def update(self, rgb, depth, K, T_base_cam, hints=None):
+    def update(self, rgb, depth, K, T_base_cam, hints=None, table_z_m=None):
         self.frames += 1
         if self.scenes == self.scene and self.frames == self.frame:
             self.marker.touch()
             time.sleep(120)
-        return super().update(rgb, depth, K, T_base_cam, hints)
+        return super().update(rgb, depth, K, T_base_cam, hints, table_z_m)
 
 
 class PausingInteractor:

@@ -57,6 +57,7 @@ from selfpose.collect.tabletop import TabletopSettings, above_table, tabletop_ce
 from selfpose.collect.waypoints import DEFAULT_POLICY, ReachableView, ViewPolicy, reachable_views
 from selfpose.data.bop import scene_name
 from selfpose.data.bop_writer import BopWriter
+from selfpose.estimation.evaluation import table_plane
 from selfpose.estimation.fusion import FusionSettings, SceneFusion, SceneView
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
 from selfpose.estimation.sdf import cached_sdf
@@ -231,14 +232,14 @@ class Collector:
     Args:
         robot, camera, workspace: the cell, through its interfaces only.
         initializer: pose initialization (a :class:`PoseInitializer`, or anything called
-            the same way: ``(rgb, depth, K, names) -> list[ObjectPose]``).
+            the same way: ``(rgb, depth, K, names, hints=, support=) -> list[ObjectPose]``).
         interactor: pushes and grasps between scenes (None: the scenes change only
             when the curriculum puts out a fresh setup).
         settings: see :class:`CollectSettings`.
         on_frame: ``(frame, tracked, saved)`` after every tracked frame, for a harness.
         models: name → object model of every object the labels may name (default: the
             initializer's networks' objects).
-        tracker_factory: ``seed -> tracker`` with ``start``/``update``/``tracks`` as
+        tracker_factory: ``seed -> tracker`` with ``start``/``update`` (``hints=``, ``table_z_m=``)/``tracks`` as
             :class:`PoseTracker` (default: a PoseTracker on ``initializer``).
         renderer: the renderer the dataset's masks are drawn with (default: the initializer's).
     """
@@ -372,7 +373,7 @@ class Collector:
             if s.aim_at_objects:
                 frame = self._aim(frame, times)
             t0 = time.perf_counter()
-            poses = self.initializer(frame.rgb, frame.depth, frame.K, names, hints=self._hints(names, frame))
+            poses = self.initializer(frame.rgb, frame.depth, frame.K, names, hints=self._hints(names, frame), support=table_plane(frame.T_base_cam, self._table_z))
             times["initialization"] += time.perf_counter() - t0
             record.initialization = {
                 p.name: {"accepted": p.accepted, "shape": p.verdict.shape, "method": p.method, "attempts": p.attempts, "s": _num(p.verdict.similarity),
@@ -416,7 +417,7 @@ class Collector:
             bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
             frame = self._look(view, times)
             t0 = time.perf_counter()
-            tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame))
+            tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame), table_z_m=self._table_z)
             times["tracking"] += time.perf_counter() - t0
             record.frames += 1
             record.reinitializations += len(tracked.reinitialized)
@@ -489,6 +490,11 @@ class Collector:
             sdf = verifier.sdf if verifier is not None else (lambda name: cached_sdf(self.models[name]))
             self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion, table_z_m=float(self.workspace.centre[2]))
         return self._scene_fusion
+
+    @property
+    def _table_z(self) -> float:
+        """The table top's height in the base frame (the Workspace's centre): no object sinks below it."""
+        return float(self.workspace.centre[2])
 
     def _foreground(self, frame: Frame) -> np.ndarray:
         """(H, W) bool: what stands on the table in this frame (from depth, the table plane and forward kinematics), for fusion's silhouettes."""

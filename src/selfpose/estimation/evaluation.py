@@ -59,6 +59,8 @@ class GateSettings:
     vouch_min_iou: float = 0.7
     # the shape check (Verdict.shape): depth alone over the rendered pixels, whatever colour and segmentation say
     shape_min_agreement: float = 0.5  # share of the visible rendered pixels whose depth agrees within margin_m
+    # where the caller knows the table (its plane in the camera's frame): a pose that sinks deeper than this into it fails
+    support_tolerance_m: float = 0.01
 
 
 @dataclass
@@ -205,6 +207,25 @@ def depth_vouch(verdict: Verdict, rendered_mask: np.ndarray, known_pixels: np.nd
     if v.accepted:
         return v
     return Verdict(True, v.similarity, v.depth_error_m, v.points, f"vouched: depth {v.depth_error_m * 1000:.1f} mm, silhouette IoU {iou:.2f} (colour s {v.similarity:.2f})", v.agreement, v.shape)
+
+
+def support_depth(interior: np.ndarray, T_cam_obj: np.ndarray, plane: np.ndarray) -> float:
+    """How deep (m, ≥ 0) the object sinks below a supporting plane: the lowest of its ``interior`` points (N, 3), object frame.
+
+    ``plane`` (4,) is (n, d) in the camera's frame with n a unit normal pointing up from
+    the table: a point x is above it where n · x + d ≥ 0. An object on the table sinks by
+    0 (give or take its pose's error); a pose that hides a box inside the table top, where
+    the rendered top face coincides with the measured table, sinks by its height.
+    """
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    x = np.asarray(interior, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    return float(max(0.0, -(x @ plane[:3] + plane[3]).min())) if len(x) else 0.0
+
+
+def table_plane(T_base_cam: np.ndarray, table_z_m: float) -> np.ndarray:
+    """The table top z = ``table_z_m`` of the base frame as a plane (n, d) (4,) in the camera's frame (``T_base_cam`` (4, 4))."""
+    T = np.asarray(T_base_cam, dtype=np.float64)
+    return np.append(T[2, :3], T[2, 3] - table_z_m)
 
 
 def interior_points(sdf, max_points: int = 2000) -> np.ndarray:

@@ -36,6 +36,7 @@ import numpy as np
 
 from selfpose.estimation.evaluation import GateSettings, Verdict
 from selfpose.estimation.pose import STAGES, ObjectPose
+from selfpose.geometry import backproject
 
 __all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "check_request"]
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, with_depth
@@ -127,6 +128,7 @@ class PoseInitializer:
         hints: Mapping[str, np.ndarray] | None = None,
         settings: InitSettings | None = None,
         fixed: Mapping[str, ObjectPose] | None = None,
+        support: np.ndarray | None = None,
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
@@ -140,6 +142,8 @@ class PoseInitializer:
         ``fixed`` maps other objects on the table to poses already verified in this frame (a
         tracker's objects while it initializes the lost ones): they are rendered with the
         estimates, so they explain occlusion, and a new pose that sits inside one of them fails.
+        ``support``: the table's plane in the camera's frame, where the caller knows it
+        (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
         """
         rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
@@ -160,6 +164,7 @@ class PoseInitializer:
         for r in results.values():
             r.times["segmentation"] = t_seg
 
+        above = above_plane(depth, K, support) if support is not None else None
         pending = list(names)
         best: dict[str, tuple] = {}  # per object its best attempt so far: (T_cam_obj, verdict, T_filter, filter_score, method)
         colour_failed: set[str] = set()
@@ -176,12 +181,12 @@ class PoseInitializer:
                 r.method = "global" if global_search else "detection"
                 try:
                     r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=names,
-                                                                   use_depth=use_depth)
+                                                                   use_depth=use_depth, above=above)
                     r.T_filter = r.T_cam_obj
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
                 r.times["filter"] += time.perf_counter() - t0
-            self.verifier.verify(pending, results, rgb, depth, K, masks)
+            self.verifier.verify(pending, results, rgb, depth, K, masks, support)
             for n in pending:
                 r = results[n]
                 if (r.verdict.shape and not r.accepted) or r.verdict.reason.startswith("similarity"):
@@ -223,7 +228,8 @@ class PoseInitializer:
         cls = seg.labels == label
         return None, (cls if cls.sum() >= self.settings.min_class_pixels else None)
 
-    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = (), use_depth: bool = False):
+    def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = (), use_depth: bool = False,
+                    above: np.ndarray | None = None):
         s = with_depth(self.settings.filter) if use_depth else self.settings.filter
         f = self.make_filter(name, seed=self.settings.filter.seed * 1000 + seed, settings=s)
         if global_search:
@@ -237,6 +243,8 @@ class PoseInitializer:
                     if d.label in on_table:
                         claimed |= d.mask
                 candidates = ~claimed
+                if above is not None and (candidates & above).any():  # and, where the table is known, above it
+                    candidates = candidates & above
             f.init_global(depth, candidates)
             est = f.run(rgb, depth, K, mask, steps=s.global_steps)
         else:
@@ -253,6 +261,12 @@ def _better_attempt(new: Verdict, old: Verdict) -> bool:
     if new.rank != old.rank:
         return new.rank > old.rank
     return new.rank == 0 or new.depth_error_m < old.depth_error_m
+
+
+def above_plane(depth: np.ndarray, K: np.ndarray, plane: np.ndarray, clearance_m: float = 0.005) -> np.ndarray:
+    """(H, W) bool: pixels whose measured point lies more than ``clearance_m`` above ``plane`` (4,) (n, d in the camera's frame): what stands on the table."""
+    p = backproject(depth, K)
+    return (depth > 0) & (p @ plane[:3] + plane[3] > clearance_m)
 
 
 def check_request(perception: PerceptionModels, rgb, depth, K, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from selfpose.estimation.evaluation import Verdict
+from selfpose.estimation.evaluation import Verdict, table_plane
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
 from selfpose.estimation.rbpf import PoseRBPF, with_depth
 from selfpose.geometry import invert
@@ -160,10 +160,12 @@ class PoseTracker:
     def names(self) -> list[str]:
         return list(self.tracks)
 
-    def update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, hints: dict[str, np.ndarray] | None = None) -> TrackedFrame:
+    def update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, hints: dict[str, np.ndarray] | None = None,
+               table_z_m: float | None = None) -> TrackedFrame:
         """Track every object into a new frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)) taken at ``T_base_cam`` (4, 4).
 
         ``hints``: per name, pixels known to be the object's where segmentation finds nothing (see PoseInitializer).
+        ``table_z_m``: the table top's height in the base frame, where known: a pose sinking into it fails.
         """
         if self._T_base_cam is None:
             raise RuntimeError("start the tracker from initialized poses first")
@@ -173,6 +175,7 @@ class PoseTracker:
         T_new_old = invert(T_base_cam) @ self._T_base_cam
         self._T_base_cam = T_base_cam.copy()
         names = self.names
+        support = table_plane(T_base_cam, table_z_m) if table_z_m is not None else None
 
         t0 = time.perf_counter()
         for tr in self.tracks.values():
@@ -201,9 +204,9 @@ class PoseTracker:
         if s.verify:
             t0 = time.perf_counter()
             posed = [n for n in names if results[n].T_cam_obj is not None]
-            init.verifier.verify(posed, results, rgb, depth, K, masks)
+            init.verifier.verify(posed, results, rgb, depth, K, masks, support)
             if s.carry_verified:
-                out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks)
+                out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks, support)
             for n in names:
                 r, tr = results[n], self.tracks[n]
                 if n in out.carried:  # the particles follow the winner
@@ -222,11 +225,11 @@ class PoseTracker:
             if results[n].verdict.shape:
                 tr.T_base_shape = T_base_cam @ results[n].T_cam_obj
         if s.verify:
-            self._reinitialize(out, results, rgb, depth, K, hints)
+            self._reinitialize(out, results, rgb, depth, K, hints, support)
         out.poses = results
         return out
 
-    def _compete(self, results: dict[str, ObjectPose], T_base_cam: np.ndarray, rgb, depth, K, masks) -> list[str]:
+    def _compete(self, results: dict[str, ObjectPose], T_base_cam: np.ndarray, rgb, depth, K, masks, support=None) -> list[str]:
         """Refine and gate every carried verified pose (all rendered together); where one is the better candidate it replaces the filter's.
 
         Returns the names whose carried pose won. A filter's pose that won is then checked
@@ -239,7 +242,7 @@ class PoseTracker:
         for n, T in carried.items():
             r = results[n]
             candidates[n] = ObjectPose(n, T, Verdict.failed("not evaluated"), method=r.method, T_filter=r.T_filter, filter_score=r.filter_score)
-        self.initializer.verifier.verify(list(carried), candidates, rgb, depth, K, masks)
+        self.initializer.verifier.verify(list(carried), candidates, rgb, depth, K, masks, support)
         won = [n for n in carried if better_candidate(results[n], candidates[n], self.settings.switch_margin_m) is candidates[n]]
         for n in won:
             r, c = results[n], candidates[n]
@@ -249,7 +252,7 @@ class PoseTracker:
             self.initializer.verifier.check_intersections([n for n in results if n not in won], results)
         return won
 
-    def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None) -> None:
+    def _reinitialize(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, hints=None, support=None) -> None:
         # an object that stays lost is tried less and less often: lost_after, then twice, four, eight times as many frames
         lost = [n for n, tr in self.tracks.items() if tr.failures >= self.settings.lost_after * 2 ** min(tr.reinitializations, 3)]
         if not lost:
@@ -257,7 +260,7 @@ class PoseTracker:
         t0 = time.perf_counter()
         budget = replace(self.initializer.settings, max_attempts=self.settings.reinit_attempts, time_budget_s=self.settings.reinit_budget_s)
         tracked = {n: r for n, r in results.items() if n not in lost and r.accepted}  # they explain occlusion; a new pose inside one fails
-        fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget, fixed=tracked)
+        fresh = self.initializer(rgb, depth, K, lost, hints=hints, settings=budget, fixed=tracked, support=support)
         for p in fresh:
             old = self.tracks[p.name]
             self.tracks[p.name] = self._new_track(p, K, old.reinitializations + 1, old.T_base_obj, old.T_base_shape)

@@ -6,7 +6,9 @@ one :class:`PoseVerifier`: the objects with a pose are rendered together (one
 explains another's occlusion), each pending pose is refined against the depth
 with its SDF (:mod:`selfpose.estimation.refine`), rendered again and judged by
 the gate (:mod:`selfpose.estimation.evaluation`), and of two accepted poses
-that interpenetrate the less similar one fails.
+that interpenetrate the less similar one fails. Where the caller knows the
+table (``support``: its plane in the camera's frame), a pose that sinks into it
+fails too (:func:`selfpose.estimation.evaluation.support_depth`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from itertools import combinations
 
 import numpy as np
 
-from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch, evaluate_pose, interior_points, intersection_share
+from selfpose.estimation.evaluation import GateSettings, Verdict, depth_vouch, evaluate_pose, interior_points, intersection_share, support_depth
 from selfpose.estimation.pose import ObjectPose
 from selfpose.estimation.refine import RefineSettings, refine_pose
 from selfpose.estimation.sdf import cached_sdf
@@ -44,16 +46,18 @@ class PoseVerifier:
             self._sdfs[name] = cached_sdf(self.perception.models[name], cache_dir=self.cache_dir)
         return self._sdfs[name]
 
-    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict) -> None:
+    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict, support: np.ndarray | None = None) -> None:
         """SDF-refine (if enabled) and evaluate the poses of ``names`` in place, all posed objects rendered together.
 
         ``results`` maps every object on the table to its :class:`ObjectPose` (those not in
         ``names`` keep their pose and only explain occlusion); ``masks`` maps names to
         (detection or None, segmentation mask (H, W) bool or None), as ``PoseInitializer.segment`` gives.
+        ``support``: the table's plane (n, d) (4,) in the camera's frame, where known
+        (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
         """
         if self.refinement:
             self._refine(names, results, rgb, depth, K, masks)
-        self._evaluate(names, results, rgb, depth, K, masks)
+        self._evaluate(names, results, rgb, depth, K, masks, support)
 
     def check_intersections(self, names: Sequence[str], results: dict[str, ObjectPose]) -> None:
         """Fail any accepted pose of ``names`` that interpenetrates another accepted pose in ``results`` (the others keep theirs)."""
@@ -96,7 +100,7 @@ class PoseVerifier:
         for _ in range(s.rounds):
             self._for_each_rendered("refinement", pending, results, depth, K, masks, refine)
 
-    def _evaluate(self, pending, results, rgb, depth, K, masks) -> None:
+    def _evaluate(self, pending, results, rgb, depth, K, masks, support=None) -> None:
         p = self.perception
 
         g = self.gate
@@ -105,6 +109,10 @@ class PoseVerifier:
             r.verdict = evaluate_pose(rgb, depth, K, predicted, r.T_cam_obj, out.rgb, out.depth, visible, p.autoencoders[n], p.roi_camera(n), g)
             if g.depth_vouch and p.label(n) == p.UNSEGMENTED and masks[n][1] is not None:
                 r.verdict = depth_vouch(r.verdict, visible, masks[n][1], g)
+            sink = support_depth(self._points(n), r.T_cam_obj, support) if support is not None else 0.0
+            if sink > g.support_tolerance_m:
+                v = r.verdict
+                r.verdict = Verdict(False, v.similarity, v.depth_error_m, v.points, f"sinks {sink * 1000:.0f} mm into the table", v.agreement)
 
         self._for_each_rendered("evaluation", pending, results, depth, K, masks, evaluate)
         self._reject_intersections(pending, results)
