@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from selfpose.estimation.evaluation import GateSettings, Verdict, evaluate_pose
+from selfpose.estimation.pose import ObjectPose
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, smooth_rotations
 from selfpose.estimation.refine import RefineSettings, object_points, refine_points, refine_pose
 from selfpose.estimation.sdf import cached_sdf
@@ -506,3 +507,24 @@ def test_an_object_without_a_segmentation_class_is_found_from_a_hint_and_vouched
     init.settings = replace(init.settings, gate=GateSettings(min_similarity=1.01))
     elsewhere = np.roll(m_can, 60, axis=1)
     assert not init(rgb, depth, K, ["tomato_soup_can"], hints={"tomato_soup_can": elsewhere})[0].accepted
+
+
+def test_a_pose_that_sinks_into_the_table_fails_and_one_standing_on_it_passes(renderer, objects, perception):
+    """The can's right pose, with the table's plane put 3 cm above its lowest point (a pose that would sink 3 cm), then below it."""
+    from selfpose.estimation.evaluation import support_depth
+    from selfpose.estimation.verifier import PoseVerifier
+
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.02, 0.01, 0.5])
+    rgb, depth, (m_can,) = _frame(renderer, [(objects["tomato_soup_can"][0], T_can)])
+    verifier = PoseVerifier(perception, renderer)
+    up = -T_can[:3, 1]  # any direction serves as the table's normal here
+    points = verifier._points("tomato_soup_can")
+    lowest = float(((points @ T_can[:3, :3].T + T_can[:3, 3]) @ up).min())
+    results = {}
+    for name, offset in (("sunk", 0.03), ("standing", -0.002)):
+        plane = np.append(up, -(lowest + offset))
+        r = results[name] = ObjectPose("tomato_soup_can", T_can.copy(), Verdict.failed("not evaluated"))
+        verifier.verify(["tomato_soup_can"], {"tomato_soup_can": r}, rgb, depth, K, {"tomato_soup_can": (None, m_can)}, support=plane)
+        assert support_depth(points, r.T_cam_obj, plane) == pytest.approx(max(offset, 0.0), abs=0.004)
+    assert not results["sunk"].accepted and results["sunk"].verdict.reason.startswith("sinks") and results["sunk"].verdict.rank == 0
+    assert results["standing"].accepted, results["standing"].verdict.reason
