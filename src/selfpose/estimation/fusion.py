@@ -43,7 +43,12 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    hand-written solver and scipy by measurement, docs/collection.md);
 4. **explanation**: every fused object rendered together in every view; in a
    view where an object is visible, its fused pose explains the view when its
-   depth agrees (:func:`selfpose.estimation.evaluation.depth_agreement`).
+   depth agrees (:func:`selfpose.estimation.evaluation.depth_agreement`: 80%
+   of its pixels within 2 cm, the mean error, each clipped at 2 cm, at most
+   1 cm; clipped at 2 cm, not 10: a pose a few millimetres off in the camera
+   shifts the rim of a mug's opening, where the depth jumps by centimetres, and
+   a mean clipped at 10 cm failed such views at 10 mm while 92% of their pixels
+   agreed).
    An object whose fused pose explains fewer than ``min_explained_share`` of
    the views that verified it is refused. The others are labelled in every view
    their pose explains, views the single-frame gate failed included. Depth holes
@@ -96,8 +101,8 @@ class FusionSettings:
     hand_eye_sigma_rad: float = 0.01
     view_sigma_m: float = 0.002  # prior on each view's own correction on top of it: the joints' readings
     view_sigma_rad: float = 0.003
-    max_depth_error_m: float = 0.01  # a view is explained when the fused pose's mean |D − D̂| is at most this ...
-    min_agreement: float = 0.5  # ... and this share of its visible pixels agrees within margin_m
+    max_depth_error_m: float = 0.01  # a view is explained when the fused pose's mean |D − D̂| (each clipped at margin_m) is at most this ...
+    min_agreement: float = 0.8  # ... and this share of its visible pixels agrees within margin_m
     min_visible_px: int = 80  # fewer visible rendered pixels: the object does not count as seen in that view
     min_explained_share: float = 0.8  # of the views that verified an object (its inliers), the share its fused pose must explain
     shape_points: int = 300  # model points for the shape distance
@@ -334,7 +339,7 @@ class SceneFusion:
                 if measured.sum() < s.min_visible_px:
                     continue
                 o.seen += 1
-                error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m)
+                error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m, clip_m=s.margin_m)
                 if error <= s.max_depth_error_m and agreement >= s.min_agreement and (not o.shape_only or self._silhouette_fits(view, render, ids[n])):
                     o.explained.append(v)
         for o in objects.values():
