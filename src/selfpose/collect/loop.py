@@ -416,13 +416,14 @@ class Collector:
         for k, view in enumerate(views):
             bar.set_description(f"scene {record.index}: way point {k + 1}/{len(views)}")
             frame = self._look(view, times)
+            foreground = self._foreground(frame)
             t0 = time.perf_counter()
-            tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame), table_z_m=self._table_z)
+            tracked = tracker.update(frame.rgb, frame.depth, frame.K, frame.T_base_cam, hints=self._hints(names, frame, foreground), table_z_m=self._table_z)
             times["tracking"] += time.perf_counter() - t0
             record.frames += 1
             record.reinitializations += len(tracked.reinitialized)
             self._verified.remember(tracked.poses.values(), frame.T_base_cam)
-            swept.append((frame, tracked, self._foreground(frame)))
+            swept.append((frame, tracked, foreground))
         bar.set_description(f"scene {record.index}: fusing {len(swept)} views")
         t0 = time.perf_counter()
         labels = self._labels(names, swept, record, writer)
@@ -500,11 +501,14 @@ class Collector:
         """(H, W) bool: what stands on the table in this frame (from depth, the table plane and forward kinematics), for fusion's silhouettes."""
         return above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, self.settings.tabletop)
 
-    def _hints(self, names: list[str], frame: Frame) -> dict[str, np.ndarray] | None:
-        """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing."""
+    def _hints(self, names: list[str], frame: Frame, foreground: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+        """With one object on the table, what stands on the table is that object: its pixels, for where segmentation finds nothing.
+
+        ``foreground``: the frame's :meth:`_foreground`, where already computed.
+        """
         if len(names) != 1 or not self.settings.single_object_hints:
             return None
-        return {names[0]: above_table(frame.depth, frame.K, frame.T_base_cam, self.workspace.centre, self.workspace.half_extent, self.settings.tabletop)}
+        return {names[0]: self._foreground(frame) if foreground is None else foreground}
 
     def _estimates(self) -> dict[str, np.ndarray | None]:
         """Each object's latest verified pose in the base frame (None where it has none this scene): what the interaction may use."""

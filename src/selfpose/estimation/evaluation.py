@@ -97,7 +97,7 @@ class Verdict:
         Depth over the whole rendered object outranks colour: where an object's look differs
         from its model, colour passes wrong poses by chance (s near s*), depth does not.
         """
-        return (2 * self.shape + self.accepted) if self.shape or self.accepted else 0
+        return 2 * self.shape + self.accepted
 
 
 def evaluate_pose(
