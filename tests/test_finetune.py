@@ -62,8 +62,9 @@ def root(tmp_path_factory, models, renderer):
                     labels = _label_poses(2 * s + i)
                     out = renderer.render(K, (W, H), [(models[n], T) for n, T in labels])
                     depth = np.where(out.depth > 0, out.depth, TABLE_M).astype(np.float32)
-                    depth[:10, :10] = 0.0  # no measurement
+                    depth[:10, :10] = 0.0  # no measurement, nothing standing near: the void past the table
                     depth[-10:, -10:] = TABLE_M - 0.1  # 10 cm above the table, no label: not background
+                    depth[-14:-10, -10:] = 0.0  # a dropout at its edge
                     scene.add_image(out.rgb, depth, K, T_BASE_CAM, labels)
     return root
 
@@ -90,8 +91,11 @@ def test_collected_images_carry_classes_centres_and_ignored_pixels(root):
         u, v = o.center  # the centre in the small image's pixels
         assert 0 <= u < W // 2 and 0 <= v < H // 2
         assert s.labels[int(round(v)), int(round(u))] in (cls, 0, IGNORE) and s.instances.max() == 2
-    assert (s.labels[:4, :4] == IGNORE).all()  # no depth: ignored, not background
+    assert (s.labels[:4, :4] == 0).all()  # no depth, nothing unexplained stands near: background
     assert (s.labels[-4:, -4:] == IGNORE).all()  # above the table, no label: ignored
+    assert (s.labels[-7:-5, -4:] == IGNORE).all()  # no depth beside it: ignored, not background
+    near = CollectedScenes(scenes, list(NAMES), (W // 2, H // 2), void_margin_px=2 * W).sample(0)
+    assert (near.labels[:4, :4] == IGNORE).all()  # within the margin of the unlabelled patch: ignored
     assert (s.labels[20:24, 0:4] == 0).all()  # table: background
     assert np.allclose(s.K[0, 0], K[0, 0] / 2)
 

@@ -8,8 +8,11 @@ Two views of the same frames, beside the synthetic ones (:mod:`selfpose.data.syn
   visible masks, centres and depths from the labels. A pixel no label explains
   is background only where its depth places it on the table or below (base-frame
   height under ``table_margin_m``; the robot base frame has the table top at
-  z = 0); pixels above the table that no label explains, and pixels without
-  depth, are :data:`IGNORE`, not called background.
+  z = 0); pixels above the table that no label explains are :data:`IGNORE`,
+  not called background. A pixel without depth is background where nothing
+  unexplained stands above the table within ``void_margin_px`` of it (the void
+  past the table's edge, which a fine-tuned network otherwise learns to call an
+  object), else :data:`IGNORE` (a dropout on something no label explains).
 - :func:`label_records` lists one object's labels (image, pose, visible share)
   for the auto-encoders' fine-tuning (:mod:`selfpose.train.finetune` cuts their RoIs).
 
@@ -83,13 +86,15 @@ class CollectedScenes:
     image ``i`` (modulo the count); samples are decoded once and kept.
     """
 
-    def __init__(self, scenes: Sequence[str | Path], classes: Sequence[str], image_size: tuple[int, int], table_margin_m: float = 0.01):
+    def __init__(self, scenes: Sequence[str | Path], classes: Sequence[str], image_size: tuple[int, int], table_margin_m: float = 0.01,
+                 void_margin_px: int = 16):
         self.refs = image_refs(scenes)
         if not self.refs:
             raise ValueError("no images in the selected scenes")
         self.classes = list(classes)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.table_margin_m = float(table_margin_m)
+        self.void_margin_px = int(void_margin_px)
         self._names = {root: object_names(root) for root in {_root_of(r.scene) for r in self.refs}}
         self._gt: dict[Path, dict] = {}
         self._info: dict[Path, dict] = {}
@@ -136,17 +141,27 @@ class CollectedScenes:
             recs = info.get(ref.image_id, [])
             visib = float(recs[k].get("visib_fract", 1.0)) if k < len(recs) else 1.0
             objects.append(SceneObject(name, cls, T, (float(u / z), float(v / z)), visib, int(mask.sum())))
-        labels[~explained & ~self._background(depth, K, cameras[ref.image_id].get("T_world_cam"))] = IGNORE
+        labels[~explained & ~self._background(depth, K, cameras[ref.image_id].get("T_world_cam"), explained)] = IGNORE
         return self._resized(rgb, depth, labels, instances, K, objects)
 
-    def _background(self, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | None) -> np.ndarray:
-        """(H, W) bool: pixels whose depth places them on the table or below it (all measured pixels without a camera pose)."""
+    def _background(self, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | None, explained: np.ndarray) -> np.ndarray:
+        """(H, W) bool: what no label explains is background here.
+
+        Pixels whose depth places them on the table or below it, and pixels without
+        depth farther than ``void_margin_px`` from anything unexplained above the
+        table. Without a camera pose: every measured pixel, no unmeasured one.
+        """
         valid = depth > 0
         if T_base_cam is None:
             return valid
         heights = np.full(depth.shape, np.inf)
         heights[valid] = transform_points(T_base_cam, backproject(depth.astype(np.float64), K)[valid])[:, 2]
-        return heights < self.table_margin_m
+        below = heights < self.table_margin_m
+        standing = valid & ~below & ~explained
+        if not standing.any():
+            return below | ~valid
+        distance = cv2.distanceTransform((~standing).astype(np.uint8), cv2.DIST_L2, 5)
+        return below | (~valid & (distance > self.void_margin_px))
 
     def _resized(self, rgb, depth, labels, instances, K, objects) -> SceneSample:
         w, h = self.image_size

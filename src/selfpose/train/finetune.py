@@ -8,7 +8,8 @@ that a few hundred real images do not make it forget what synthetic data taught:
 - the segmentation network: whole collected images
   (:class:`~selfpose.data.collected.CollectedScenes`) with class maps, centre
   directions and depths from the self-made labels; pixels no label explains and
-  the depth cannot place are skipped by the losses;
+  the depth cannot place are skipped by the losses (the void past the table,
+  without depth and far from anything standing, is background);
 - each auto-encoder: the real RoI at the labelled pose, cut and masked as the
   particle filter cuts it, against the clean rendering at that pose (what its
   codebook holds). A new codebook follows from the new weights when loaded.
@@ -86,7 +87,7 @@ class MixedSceneBatches:
 def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], seed: int, renderer=None) -> MixedSceneBatches:
     """The fine-tuning batches (a picklable factory for :mod:`selfpose.train.prefetch`)."""
     synthetic = SyntheticScenes(models, cfg.synthetic, seed=seed + SYNTHETIC_SEED_OFFSET, renderer=renderer)
-    real = CollectedScenes(scenes, [m.name for m in models], (cfg.synthetic.width, cfg.synthetic.height))
+    real = CollectedScenes(scenes, [m.name for m in models], (cfg.synthetic.width, cfg.synthetic.height), void_margin_px=settings.void_margin_px)
     return MixedSceneBatches(synthetic, real, cfg.batch_size, settings.real_fraction, cfg.use_depth, seed)
 
 

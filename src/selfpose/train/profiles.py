@@ -62,6 +62,7 @@ class FinetuneSettings:
     autoencoder_lr: float = 3e-4
     real_jitter: float = 0.15  # brightness gain range of real RoIs (±)
     min_visible: float = 0.3  # labels less visible than this teach the auto-encoders nothing
+    void_margin_px: int = 16  # a pixel without depth this far from anything unexplained above the table is background (data.collected)
 
 
 @dataclass(frozen=True)
