@@ -64,12 +64,14 @@ class OracleInitializer:
 
 class OracleTracker:
     """Tracking that reports the true poses of every frame, each accepted; ``fail`` objects fail every other frame, 5 cm off;
-    ``shape_only`` objects come with shape-only verdicts (colour failed, depth confirmed)."""
+    ``shape_only`` objects come with shape-only verdicts (colour failed, depth confirmed). An object started without
+    a pose is lost until ``initializer`` (called each frame for the lost ones, as the tracker re-initializes) finds it."""
 
-    def __init__(self, world, fail: tuple[str, ...] = (), shape_only: tuple[str, ...] = ()):
+    def __init__(self, world, fail: tuple[str, ...] = (), shape_only: tuple[str, ...] = (), initializer=None):
         self.world = world
         self.fail = set(fail)
         self.shape_only = set(shape_only)
+        self.initializer = initializer
         self.tracks: dict[str, Track] = {}
         self.updates = 0
 
@@ -79,7 +81,10 @@ class OracleTracker:
     def update(self, rgb, depth, K, T_base_cam, hints=None, table_z_m=None):
         truth = _truth(self.world, self.tracks)
         self.updates += 1
-        poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100, shape=True), method="detection") for n in self.tracks}
+        lost = [n for n, tr in self.tracks.items() if tr.pose.T_cam_obj is None]
+        found = {p.name for p in self.initializer(rgb, depth, K, lost) if p.T_cam_obj is not None} if lost and self.initializer else set(lost)
+        poses = {n: ObjectPose(n, truth[n], SHAPE_ONLY if n in self.shape_only else Verdict(True, 1.0, 0.0, 100, shape=True), method="detection")
+                 if n not in lost or n in found else ObjectPose(n, None, Verdict.failed("lost"), method="detection") for n in self.tracks}
         for n in self.fail & set(poses):
             if self.updates % 2 == 0:
                 off = truth[n].copy()
@@ -95,8 +100,9 @@ def oracle_collector(world, settings: CollectSettings, renderer=None, fail=(), f
 
     catalog = Catalog()
     models = {n: catalog.get(n) for n in ("foam_brick", "tomato_soup_can")}
-    return Collector(world.robot, world.camera, world.workspace, OracleInitializer(world, fail, fail_times, shape_only), None, settings,
-                     on_frame=on_frame, models=models, tracker_factory=lambda seed: OracleTracker(world, track_fail, shape_only), renderer=renderer)
+    initializer = OracleInitializer(world, fail, fail_times, shape_only)
+    return Collector(world.robot, world.camera, world.workspace, initializer, None, settings, on_frame=on_frame, models=models,
+                     tracker_factory=lambda seed: OracleTracker(world, track_fail, shape_only, initializer), renderer=renderer)
 
 
 def settings(scenes: int) -> CollectSettings:

@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -180,6 +181,24 @@ def test_failing_initialization_calls_for_a_human_and_saves_nothing(world, tmp_p
     collector.run(tmp_path / "ds2", ["foam_brick"], progress=False)
     rec = read_run_log(tmp_path / "ds2")[0]
     assert rec.interventions == 1 and rec.saved_images > 0
+
+
+def test_a_scene_whose_start_found_nothing_is_swept_and_labelled_from_its_way_points(world, tmp_path):
+    # the standard view fails three times (the first try and both interventions); the sweep's re-initialization finds it
+    collector = oracle_collector(world, settings(1), fail=("foam_brick",), fail_times=1 + settings(1).max_interventions)
+    collector.run(tmp_path / "ds", ["foam_brick"], progress=False)
+    rec = read_run_log(tmp_path / "ds")[0]
+    assert rec.interventions == collector.settings.max_interventions and "told to fail" in rec.error
+    assert rec.saved_images > 0 and rec.instances["foam_brick"] == rec.saved_images
+
+
+def test_one_object_to_start_from_is_enough_the_others_are_found_from_the_way_points(world, tmp_path):
+    clutter = replace(settings(1), curriculum=Curriculum(single_object_scenes=0, clutter_objects=None, interactions_per_setup=0))
+    collector = oracle_collector(world, clutter, fail=("foam_brick",), fail_times=1)
+    collector.run(tmp_path / "ds", ["foam_brick", "tomato_soup_can"], progress=False)
+    rec = read_run_log(tmp_path / "ds")[0]
+    assert rec.interventions == 0 and not rec.initialization["foam_brick"]["accepted"] and rec.initialization["tomato_soup_can"]["accepted"]
+    assert rec.instances["foam_brick"] > 0  # the one that failed at the start
 
 
 def test_bad_settings_are_one_line_errors(world, tmp_path):

@@ -9,11 +9,13 @@ dataset. For each scene:
    then clutter of several objects), or the scene is what the previous
    scene's interaction left;
 2. the camera takes the standard view and every object's pose is initialized;
-   while some object keeps failing, the workspace rearranges the table (a
-   human intervention, counted as the paper counts them) and the robot tries
+   while no object has a pose to start from, the workspace rearranges the table
+   (a human intervention, counted as the paper counts them) and the robot tries
    again, up to a limit;
 3. the camera sweeps the way points (:class:`~selfpose.collect.waypoints.ViewPolicy`)
-   while every object is tracked; the frames are buffered, not written;
+   while every object is tracked, and an object without a pose is initialized
+   again from the way points as the sweep goes on (so a scene whose start
+   found nothing is still swept); the frames are buffered, not written;
 4. the scene is static, so every object has one pose in the base frame: scene
    fusion (:mod:`selfpose.estimation.fusion`) takes every view whose gate passed
    it, finds the views that agree, refines one pose against the depth of all of
@@ -105,7 +107,7 @@ class CollectSettings:
     curriculum: Curriculum = Curriculum()
     policy: ViewPolicy = DEFAULT_POLICY
     track: TrackSettings = TrackSettings()
-    max_interventions: int = 2  # rearrangements per scene when initialization keeps failing
+    max_interventions: int = 2  # rearrangements per scene while initialization finds no object to start from
     interaction: str = "alternate"  # "push", "grasp", "alternate" (grasp, push, grasp, ...) or "none"
     single_object_hints: bool = True  # one object on the table: its pixels from depth where segmentation finds nothing
     aim_at_objects: bool = True  # look at (and sweep around) the middle of what stands on the table, not the workspace centre
@@ -332,9 +334,8 @@ class Collector:
         failed = [p for p in poses if not p.accepted]
         if failed:
             record.error = "initialization failed: " + "; ".join(f"{p.name}: {p.verdict.reason}" + (" (shape passed)" * p.verdict.shape) for p in failed)
-        if any(p.accepted or (self._shape_labels and p.shape_passed) for p in poses):
-            # the others are initialized again from the way points while the sweep goes on
-            self._track(names, poses, frame, views, writer, record, times, bar)
+        # what has no pose yet is initialized again from the way points while the sweep goes on
+        self._track(names, poses, frame, views, writer, record, times, bar)
         if self.interactor is not None and s.interaction != "none":
             t0 = time.perf_counter()
             bar.set_description(f"scene {index}: interacting")
@@ -380,8 +381,9 @@ class Collector:
                          "e_m": _num(p.verdict.depth_error_m), "reason": p.verdict.reason, "time_s": round(p.total_time, 3)}
                 for p in poses
             }
-            # a pose the depth confirms while colour fails goes on as a shape-only candidate: scene fusion judges it
-            if all(p.accepted or (self._shape_labels and p.shape_passed) for p in poses) or record.interventions >= s.max_interventions:
+            # a pose the depth confirms while colour fails goes on as a shape-only candidate: scene fusion judges it;
+            # one object to start from is enough: the sweep initializes the others from its way points
+            if any(p.accepted or (self._shape_labels and p.shape_passed) for p in poses) or record.interventions >= s.max_interventions:
                 return poses, frame
             # a person shuffles the table for the robot, as in the paper
             record.failed_tries.append({p.name: p.verdict.reason for p in poses if not p.accepted})
