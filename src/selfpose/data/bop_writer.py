@@ -72,13 +72,16 @@ PARTIAL_SUFFIX = ".partial"
 _MAX_DEPTH_UNITS = np.iinfo(np.uint16).max
 # what a root may hold before its objects.json exists: what an interrupted first start writes
 _FRESH_ROOT_ENTRIES = {MODELS_DIR, CAMERA_FILE}
+# zlib level of the written PNGs: a 640 × 480 colour and depth image took 226 ms at PNG's default (6) and 45 ms at 1,
+# for files 17 % larger (measured on a collected frame, 2-core AMD EPYC): saving was a quarter of a scene's time
+PNG_COMPRESS_LEVEL = 1
 
 
 def _png(image: np.ndarray) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="PNG")
+    Image.fromarray(image).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 
