@@ -43,6 +43,19 @@ def test_the_curriculum_starts_with_single_objects_then_clutter():
     assert Curriculum(single_object_scenes=0, clutter_objects=2).plan(objs, 0, 0)[0] in (["a", "b"], ["a", "c"], ["b", "c"])
 
 
+def test_clutter_puts_out_the_objects_with_the_fewest_labels():
+    objs = ["a", "b", "c", "d"]
+    c = Curriculum(single_object_scenes=4, clutter_objects=2, interactions_per_setup=0)
+    assert c.plan(objs, 4, seed=0, labels={"a": 30, "b": 5, "c": 28, "d": 12}) == (["b", "d"], True)
+    assert c.plan(objs, 5, seed=0, labels={"a": 30, "b": 40, "c": 28, "d": 12}) == (["c", "d"], True)
+    assert c.plan(objs, 4, seed=0, labels={"a": 30, "c": 28}) == (["b", "d"], True)  # none yet counts as fewest
+    ties = {tuple(c.plan(objs, 4, seed=s, labels={})[0]) for s in range(12)}
+    assert len(ties) > 1  # equal counts are drawn at random
+    assert all(len(set(t)) == 2 for t in ties)
+    with pytest.raises(ValueError, match="clutter_choice"):
+        Curriculum(clutter_choice="most")
+
+
 def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
     seen = []
     collector = oracle_collector(world, settings(2), on_frame=lambda f, tracked, saved: seen.append((f, saved)))
@@ -199,6 +212,18 @@ def test_one_object_to_start_from_is_enough_the_others_are_found_from_the_way_po
     rec = read_run_log(tmp_path / "ds")[0]
     assert rec.interventions == 0 and not rec.initialization["foam_brick"]["accepted"] and rec.initialization["tomato_soup_can"]["accepted"]
     assert rec.instances["foam_brick"] > 0  # the one that failed at the start
+
+
+def test_the_command_refuses_an_unknown_clutter_choice_in_one_line_writing_nothing(tmp_path, monkeypatch, capsys):
+    from selfpose.cli import app
+    from selfpose.cli.common import run_guarded
+
+    monkeypatch.setattr(sys, "argv", ["selfpose", "collect", "--out", str(tmp_path / "ds"), "--clutter-choice", "most"])
+    with pytest.raises(SystemExit) as e:
+        run_guarded(app)
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip() and not line.startswith("pybullet")]
+    assert e.value.code != 0 and len(err) == 1 and "clutter_choice" in err[0]
+    assert not (tmp_path / "ds").exists()
 
 
 def test_bad_settings_are_one_line_errors(world, tmp_path):

@@ -20,7 +20,8 @@ def collect(
     profile: ProfileOption = "quick",
     interaction: Annotated[str, typer.Option("--interaction", help="How the robot changes a scene: alternate (grasp, push, ...), grasp, push or none.")] = "alternate",
     single: Annotated[int | None, typer.Option("--single", min=0, help="Scenes of one object each at the start (the curriculum; default: one per object).")] = None,
-    clutter: Annotated[int | None, typer.Option("--clutter", min=1, help="Objects in each clutter scene, drawn per setup (default 3).")] = None,
+    clutter: Annotated[int | None, typer.Option("--clutter", min=1, help="Objects in each clutter scene, chosen per setup (default 3).")] = None,
+    clutter_choice: Annotated[str, typer.Option("--clutter-choice", help="Which objects a clutter setup holds: fewest_labels (those labelled least so far) or random.")] = "fewest_labels",
     frame_step: Annotated[float | None, typer.Option("--frame-step", help="Degrees of azimuth between two frames of the sweep.")] = None,
     particles: Annotated[int | None, typer.Option("--particles", min=1, help="Particles per object while tracking (default 100).")] = None,
     labels: Annotated[str, typer.Option("--labels", help="fused: one pose per object per scene from every view (scene fusion); per_frame: each frame judged alone.")] = "fused",
@@ -46,7 +47,7 @@ def collect(
     try:
         settings = CollectSettings(
             scenes=scenes,
-            curriculum=Curriculum(single_object_scenes=single, **({"clutter_objects": clutter} if clutter else {})),
+            curriculum=Curriculum(single_object_scenes=single, clutter_choice=clutter_choice, **({"clutter_objects": clutter} if clutter else {})),
             policy=replace(DEFAULT_POLICY, frame_step_deg=frame_step) if frame_step is not None else DEFAULT_POLICY,
             track=TrackSettings(particles=particles) if particles is not None else TrackSettings(),
             interaction=interaction,

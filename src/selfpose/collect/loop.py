@@ -47,7 +47,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -76,17 +76,29 @@ LABEL_MODES = ("fused", "per_frame")
 class Curriculum:
     """Which objects each scene holds: ``single_object_scenes`` scenes of one object each (in turn), then clutter.
 
-    A clutter setup holds ``clutter_objects`` objects (default 3, drawn per setup; None: all) and is changed by
+    A clutter setup holds ``clutter_objects`` objects (default 3; None: all) and is changed by
     ``interactions_per_setup`` interactions (each making a new scene) before the
-    workspace puts out a fresh setup.
+    workspace puts out a fresh setup. Which objects a setup holds
+    (``clutter_choice``): ``"fewest_labels"``, those with the fewest labels so
+    far (ties drawn at random), so the robot's time goes where its labels are
+    fewest (an object whose look differs from its model, which only some views
+    label); ``"random"``, drawn at random per setup.
     """
 
     single_object_scenes: int | None = None  # default: one per object
     clutter_objects: int | None = 3  # None: all; 3 by measurement (docs/collection.md: all five saved 2 of 28 frames in 312 s)
     interactions_per_setup: int = 3
+    clutter_choice: str = "fewest_labels"
 
-    def plan(self, objects: Sequence[str], index: int, seed: int) -> tuple[list[str], bool]:
-        """(objects of scene ``index``, whether the workspace must put out a fresh setup for it)."""
+    def __post_init__(self) -> None:
+        if self.clutter_choice not in ("fewest_labels", "random"):
+            raise ValueError(f"clutter_choice must be 'fewest_labels' or 'random', got {self.clutter_choice!r}")
+
+    def plan(self, objects: Sequence[str], index: int, seed: int, labels: Mapping[str, int] | None = None) -> tuple[list[str], bool]:
+        """(objects of scene ``index``, whether the workspace must put out a fresh setup for it).
+
+        ``labels``: the labels per object collected so far (``"fewest_labels"`` draws at random without them).
+        """
         objects = list(objects)
         singles = len(objects) if self.single_object_scenes is None else self.single_object_scenes
         if index < singles:
@@ -95,8 +107,14 @@ class Curriculum:
         per_setup = self.interactions_per_setup + 1
         count = min(len(objects), self.clutter_objects or len(objects))
         rng = np.random.default_rng((seed, k // per_setup))
-        names = sorted(rng.choice(objects, size=count, replace=False).tolist(), key=objects.index) if count < len(objects) else objects
-        return names, k % per_setup == 0
+        if count >= len(objects):
+            names = objects
+        elif self.clutter_choice == "fewest_labels" and labels is not None:
+            tie = rng.permutation(len(objects))
+            names = sorted(objects, key=lambda n: (labels.get(n, 0), tie[objects.index(n)]))[:count]
+        else:
+            names = rng.choice(objects, size=count, replace=False).tolist()
+        return sorted(names, key=objects.index), k % per_setup == 0
 
 
 @dataclass(frozen=True)
@@ -296,7 +314,7 @@ class Collector:
         bar = tqdm(total=s.scenes, initial=min(len(done), s.scenes), desc="collect", unit="scene", disable=not progress)
         try:
             for index in range(len(done), s.scenes):
-                names, fresh = s.curriculum.plan(objects, index, s.seed)
+                names, fresh = s.curriculum.plan(objects, index, s.seed, summary.instances)
                 fresh = fresh or index == len(done)  # a resumed run starts from a fresh setup: the world is new
                 record = self._scene(index, names, fresh, views, writer, bar)
                 _append_log(out, record)
