@@ -157,6 +157,28 @@ def test_a_shape_only_object_whose_silhouette_does_not_cover_what_stands_there_g
     assert not SceneFusion(models, sdfs, renderer)(views, NAMES).objects["cracker_box"].fused
 
 
+def test_a_fused_pose_that_leaves_what_stands_there_uncovered_gets_no_label(renderer, scene):
+    """Every view agrees on the box and its depth fits, but more stands there than the box's pose shows (its
+    silhouette dilated by 10 px in the foreground): the box is refused; with the foreground it has, it is labelled."""
+    import cv2
+
+    models, sdfs, views, true_cams = scene
+    _candidates(views, true_cams, np.random.default_rng(8), {})
+    exact = []
+    for v, T_true in zip(views, true_cams):
+        box = renderer.render(K, SIZE, [(models["cracker_box"], invert(T_true) @ TRUTH["cracker_box"])]).mask > 0
+        exact.append(box)
+        v.foreground = cv2.dilate(box.astype(np.uint8), np.ones((21, 21), np.uint8)).astype(bool)
+    box = SceneFusion(models, sdfs, renderer)(views, ["cracker_box"]).objects["cracker_box"]
+    assert not box.fused and "uncovered" in box.reason, box.reason
+    assert len(box.explained) >= 10  # its depth alone explained the views
+    for v, fg in zip(views, exact):
+        v.foreground = fg
+    box = SceneFusion(models, sdfs, renderer)(views, ["cracker_box"]).objects["cracker_box"]
+    assert box.fused, box.reason
+    assert np.median(box.coverage) > 0.9
+
+
 def test_silhouette_iou_counts_the_foreground_blobs_the_silhouette_touches():
     fg = np.zeros((20, 40), bool)
     fg[5:15, 2:12] = True  # the object's blob, 100 px

@@ -58,7 +58,14 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    covers what stands on the table there (the view's ``foreground``, less the
    other objects' rendered pixels, the blobs it touches) with IoU ≥
    ``silhouette_min_iou``: depth agreement alone lets a pose that shows only part
-   of the object pass, the silhouette does not.
+   of the object pass, the silhouette does not. Every fused object must cover
+   what stands there too, over the views it explains: the median IoU of its
+   rendered pixels that have depth with the foreground blobs they touch (less
+   the other objects' rendered pixels) at least ``min_coverage_iou``. Depth over
+   the rendered pixels cannot see a pose too small for what stands there: a
+   pudding box turned 90° so that its 89 mm side stood where its 110 mm side
+   stands passed depth in 20 of 28 views and was labelled 12 mm off (median
+   IoU 0.81; labels within 4 mm: 0.89–1.00, the metal can's 0.90, docs/collection.md).
 
 Nothing here sees the truth: candidates come from the tracker, depth and camera
 poses from the robot.
@@ -109,6 +116,7 @@ class FusionSettings:
     shape_only: bool = True  # objects colour cannot judge vote over the views that passed their shape check
     max_colour_share: float = 0.5  # ... when their colour candidates gave no consensus and are fewer than this share of them
     silhouette_min_iou: float = 0.7  # a shape-only object's rendered silhouette against the foreground blobs it touches, per view
+    min_coverage_iou: float = 0.85  # every fused object: the median over the views it explains of that IoU (its pixels with depth)
 
 
 @dataclass
@@ -143,6 +151,7 @@ class FusedObject:
     seen: int = 0  # views where the fused pose is visible
     reason: str = ""  # why it was refused ("" if fused)
     shape_only: bool = False  # it voted over the shape check alone (colour could not judge it in this scene)
+    coverage: list[float] = field(default_factory=list)  # per explained view with a known foreground: the IoU of its measured silhouette
 
     @property
     def fused(self) -> bool:
@@ -342,11 +351,21 @@ class SceneFusion:
                 error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m, clip_m=s.margin_m)
                 if error <= s.max_depth_error_m and agreement >= s.min_agreement and (not o.shape_only or self._silhouette_fits(view, render, ids[n])):
                     o.explained.append(v)
+                    if view.foreground is not None:
+                        o.coverage.append(self._coverage(view, render, ids[n]))
         for o in objects.values():
             own = [v for v in o.inliers if v in o.explained]
             if o.fused and len(own) < s.min_explained_share * len(o.inliers):
                 what = "depth and silhouette" if o.shape_only else "depth"
                 o.reason = f"the fused pose explains the {what} in {len(own)} of the {len(o.inliers)} views that verified it"
+            elif o.fused and o.coverage and np.median(o.coverage) < s.min_coverage_iou:
+                o.reason = (f"the fused pose leaves what stands there uncovered: its silhouette's IoU with it is "
+                            f"{np.median(o.coverage):.2f} (median of {len(o.coverage)} views) < {s.min_coverage_iou:g}")
+
+    def _coverage(self, view: SceneView, render, own_id: int) -> float:
+        """IoU of the object's rendered pixels that have depth with the foreground blobs they touch (less every other rendered object)."""
+        own = render.mask == own_id
+        return silhouette_iou(own & (view.depth > 0), view.foreground & ~((render.mask > 0) & ~own))
 
     def _silhouette_fits(self, view: SceneView, render, own_id: int) -> bool:
         """Whether a shape-only object's visible rendered pixels cover what stands on the table there: IoU with the foreground blobs they touch.
