@@ -124,6 +124,7 @@ def test_an_object_colour_never_passes_is_labelled_only_through_fusion_by_depth_
     assert visible and all(r.fusion["tomato_soup_can"]["fused"] and r.fusion["tomato_soup_can"]["shape_only"] for r in visible)
     assert all(r.instances["tomato_soup_can"] == r.fusion["tomato_soup_can"]["labelled"] >= 0.8 * r.saved_images for r in visible)
     assert all(r.fusion["foam_brick"]["fused"] and not r.fusion["foam_brick"]["shape_only"] for r in records)
+    assert all(r.fusion["foam_brick"]["coverage"] >= 0.85 for r in records)  # the run log says how well it covered what stands there
     assert dataset_stats(tmp_path / "per_frame").instances == 0  # no frame where every object's own pose passed
     scene = dataset_scenes(tmp_path / "ds")[0]
     gt, names = read_scene_gt(scene), object_names(tmp_path / "ds")
