@@ -144,7 +144,19 @@ class PausingInteractor:
         raise AssertionError("the test should have killed this run")
 
 
-if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES [sweep|interaction MARKER]
+class PausingWhileWriting:
+    """A frame hook that marks ``marker`` and sleeps once a scene after the first is being written (its folder still partial)."""
+
+    def __init__(self, split: Path, marker: Path):
+        self.split, self.marker = split, marker
+
+    def __call__(self, frame, tracked, saved):
+        if (self.split / "000000").is_dir() and any(p.name.endswith(".partial") for p in self.split.iterdir()):
+            self.marker.touch()
+            time.sleep(120)
+
+
+if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES [sweep|interaction|writing MARKER]
     from dataclasses import replace
 
     from selfpose.world.factory import make_world
@@ -157,6 +169,8 @@ if __name__ == "__main__":  # the run test_collect.py kills: python collect_doub
             tracker = PausingTracker(world, marker, scene=1)
             if pause == "sweep":
                 collector.tracker_factory = lambda seed: tracker
+            elif pause == "writing":
+                collector.on_frame = PausingWhileWriting(Path(out) / "train", marker)
             else:
                 collector.interactor = PausingInteractor(marker)
                 collector.settings = replace(collector.settings, interaction="push")

@@ -238,16 +238,16 @@ def test_bad_settings_are_one_line_errors(world, tmp_path):
 def test_a_killed_run_resumes_into_a_valid_dataset(world, tmp_path, cache):
     out = tmp_path / "ds"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, str(TESTS / "collect_doubles.py"), str(out), "3"], env=env,
+    marker = tmp_path / "writing"
+    proc = subprocess.Popen([sys.executable, str(TESTS / "collect_doubles.py"), str(out), "3", "writing", str(marker)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     split = out / "train"
     deadline = time.monotonic() + 240
-    # wait until scene 0 is finished and scene 1 is being written, then kill without warning
-    while time.monotonic() < deadline and proc.poll() is None:
-        if (split / "000000").is_dir() and any(p.name.endswith(".partial") for p in split.iterdir()):
-            break
+    # the run holds while scene 1 is being written (scene 0 finished): kill it there without warning
+    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
         time.sleep(0.05)
-    assert proc.poll() is None, proc.stdout.read().decode()[-2000:]
+    assert proc.poll() is None and marker.exists(), proc.stdout.read().decode()[-2000:]
+    assert (split / "000000").is_dir() and any(p.name.endswith(".partial") for p in split.iterdir())
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert (split / "000000").is_dir() and not (split / "000001").is_dir()
