@@ -362,10 +362,10 @@ class SceneFusion:
                 o.reason = (f"the fused pose leaves what stands there uncovered: its silhouette's IoU with it is "
                             f"{np.median(o.coverage):.2f} (median of {len(o.coverage)} views) < {s.min_coverage_iou:g}")
 
-    def _coverage(self, view: SceneView, render, own_id: int) -> float:
-        """IoU of the object's rendered pixels that have depth with the foreground blobs they touch (less every other rendered object)."""
+    def _coverage(self, view: SceneView, render, own_id: int, measured: bool = True) -> float:
+        """IoU of the object's rendered pixels (those with depth where ``measured``) with the foreground blobs they touch (less every other rendered object)."""
         own = render.mask == own_id
-        return silhouette_iou(own & (view.depth > 0), view.foreground & ~((render.mask > 0) & ~own))
+        return silhouette_iou(own & (view.depth > 0) if measured else own, view.foreground & ~((render.mask > 0) & ~own))
 
     def _silhouette_fits(self, view: SceneView, render, own_id: int) -> bool:
         """Whether a shape-only object's visible rendered pixels cover what stands on the table there: IoU with the foreground blobs they touch.
@@ -373,9 +373,7 @@ class SceneFusion:
         The foreground less every other rendered object is split into blobs; those the
         rendered silhouette touches are the object as the depth sees it.
         """
-        if view.foreground is None:
-            return False
-        return silhouette_iou(render.mask == own_id, view.foreground & ~((render.mask > 0) & (render.mask != own_id))) >= self.settings.silhouette_min_iou
+        return view.foreground is not None and self._coverage(view, render, own_id, measured=False) >= self.settings.silhouette_min_iou
 
     def _render(self, view: SceneView, names, objects, T_base_cam):
         h, w = view.depth.shape
