@@ -9,11 +9,16 @@ run that test_collect.py kills mid-scene.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from selfpose.collect.loop import Collector, CollectSettings, Curriculum
+from selfpose.collect.parallel import WorkerCell
 from selfpose.collect.waypoints import ViewPolicy
 from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.fusion import FusionSettings
@@ -154,6 +159,47 @@ class PausingWhileWriting:
         if (self.split / "000000").is_dir() and any(p.name.endswith(".partial") for p in self.split.iterdir()):
             self.marker.touch()
             time.sleep(120)
+
+
+class KillingTracker(OracleTracker):
+    """The oracle tracker, which kills its own process (SIGKILL, for real) at the first frame of scene ``scene``, once: ``marker`` records the pid it killed."""
+
+    def __init__(self, world, marker: Path, scene: int, initializer=None):
+        super().__init__(world, initializer=initializer)
+        self.marker, self.scene, self.index = marker, scene, -1
+
+    def update(self, rgb, depth, K, T_base_cam, hints=None, table_z_m=None):
+        if self.index == self.scene and not self.marker.exists():
+            self.marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().update(rgb, depth, K, T_base_cam, hints, table_z_m)
+
+
+@dataclass(frozen=True)
+class OracleCell:
+    """A parallel worker's cell with the oracle-backed collector (picklable: Ray workers open it); ``kill_scene``: that scene's worker kills itself once."""
+
+    scenes: int
+    cache: str | None = None
+    kill_scene: int | None = None
+    marker: str | None = None
+
+    @contextmanager
+    def __call__(self, worker: int):
+        from selfpose.world.factory import make_world
+
+        with make_world(small_world_config(), cache_dir=self.cache) as world:
+            collector = oracle_collector(world, settings(self.scenes))
+            if self.kill_scene is not None:
+                initializer = collector.initializer
+
+                def tracker(seed: int) -> KillingTracker:  # the run's seed is 0: a scene's tracker seed is its index
+                    t = KillingTracker(world, Path(self.marker), self.kill_scene, initializer)
+                    t.index = seed
+                    return t
+
+                collector.tracker_factory = tracker
+            yield WorkerCell(collector)
 
 
 if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES [sweep|interaction|writing MARKER]

@@ -164,6 +164,7 @@ class SceneRecord:
     error: str = ""
     failed_tries: list[dict[str, str]] = field(default_factory=list)  # per initialization that called for a person: object → reason
     fusion: dict[str, dict] = field(default_factory=dict)  # per object: fused or not, why, candidates, inliers, spread, labelled frames
+    cell: dict = field(default_factory=dict)  # parallel collection: the worker that collected the scene, its pid and peak memory (MB)
 
 
 @dataclass
@@ -296,12 +297,7 @@ class Collector:
         from tqdm import tqdm
 
         s = self.settings
-        objects = list(objects or self.models)
-        if not objects:
-            raise CollectError("no objects to collect: name some with --objects")
-        unknown = [n for n in objects if n not in self.models]
-        if unknown:
-            raise CollectError(f"the networks do not know {', '.join(unknown)}; they know {', '.join(self.models)}")
+        objects = self.check_objects(objects)
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         views = self._plan_views()
@@ -311,12 +307,17 @@ class Collector:
         summary = CollectSummary()
         for r in done:
             summary.add(r)
-        bar = tqdm(total=s.scenes, initial=min(len(done), s.scenes), desc="collect", unit="scene", disable=not progress)
+        finished = {r.index for r in done}
+        bar = tqdm(total=s.scenes, initial=len(finished & set(range(s.scenes))), desc="collect", unit="scene", disable=not progress)
+        previous = None  # the scene index this process collected last
         try:
-            for index in range(len(done), s.scenes):
+            for index in range(s.scenes):
+                if index in finished:  # a parallel run may have left gaps
+                    continue
                 names, fresh = s.curriculum.plan(objects, index, s.seed, summary.instances)
-                fresh = fresh or index == len(done)  # a resumed run starts from a fresh setup: the world is new
+                fresh = fresh or previous != index - 1  # a resumed run (or one after a gap) starts from a fresh setup: the world is new
                 record = self._scene(index, names, fresh, views, writer, bar)
+                previous = index
                 _append_log(out, record)
                 summary.add(record)
                 bar.update()
@@ -324,6 +325,33 @@ class Collector:
         finally:
             bar.close()
         return summary
+
+    def check_objects(self, objects: Sequence[str] | None) -> list[str]:
+        """The objects to collect (default: every object the networks know); CollectError for none or unknown ones."""
+        objects = list(objects or self.models)
+        if not objects:
+            raise CollectError("no objects to collect: name some with --objects")
+        unknown = [n for n in objects if n not in self.models]
+        if unknown:
+            raise CollectError(f"the networks do not know {', '.join(unknown)}; they know {', '.join(self.models)}")
+        return objects
+
+    def collect_scene(self, index: int, names: list[str], fresh: bool, writer: BopWriter, per_frame: BopWriter | None = None) -> SceneRecord:
+        """Collect the one scene ``index`` of ``names`` into ``writer`` (and its per-frame ablation into ``per_frame``): a parallel worker's unit.
+
+        ``fresh``: the workspace puts out a fresh setup first (else the scene is what the
+        previous scene's interaction left in this cell). The caller appends the record to its run log.
+        """
+        from tqdm import tqdm
+
+        if getattr(self, "_views", None) is None:
+            self._views = self._plan_views()
+        self._ablation = per_frame
+        bar = tqdm(disable=True)
+        try:
+            return self._scene(index, names, fresh, self._views, writer, bar)
+        finally:
+            bar.close()
 
     def _plan_views(self) -> list[ReachableView]:
         views, skipped = reachable_views(self.robot, self.settings.policy.sweep(self.workspace.centre))

@@ -245,6 +245,48 @@ class BopWriter:
         self._open_scene = SceneWriter(self, scene_id, tmp)
         return self._open_scene
 
+    def adopt_scene(self, source_root: str | os.PathLike, source_id: int, scene_id: int | None = None, extra: Mapping[str, bytes] | None = None) -> Path:
+        """Move finished scene ``source_id`` of another dataset root (a parallel worker's) into this one as ``scene_id`` (default: the next id).
+
+        The object ids of ``scene_gt.json`` are mapped by name from the source's
+        ``objects.json`` to this root's (DatasetError for an object this root lacks or
+        whose model differs), ``extra`` files replace their namesakes in the scene, and
+        the folder is renamed in one step: the scene is in this dataset whole or not at
+        all. Both roots must lie on one file system. Returns the scene's new folder.
+        """
+        source_root = Path(source_root)
+        src = source_root / self.split / scene_name(source_id)
+        if not src.is_dir():
+            raise DatasetError(f"{src} is not a finished scene")
+        scene_id = self.next_scene_id() if scene_id is None else int(scene_id)
+        final = self.split_dir / scene_name(scene_id)
+        if final.exists():
+            raise DatasetError(f"scene {scene_id} of {self.split_dir} exists already")
+        theirs = read_objects_file(source_root)
+        mine = read_objects_file(self.root)
+        ids = {}
+        for name, rec in theirs.items():
+            if name in mine:
+                if mine[name]["content_hash"] != rec["content_hash"]:
+                    raise DatasetError(f"{source_root}: object {name!r} was written from another model than in {self.root}")
+                ids[rec["obj_id"]] = mine[name]["obj_id"]
+        gt = load_json(src / SCENE_GT, "a BOP scene's labels")
+        for labels in gt.values():
+            for label in labels:
+                if label["obj_id"] not in ids:
+                    raise DatasetError(f"{src}: obj_id {label['obj_id']} has no object in {self.root}")
+                label["obj_id"] = ids[label["obj_id"]]
+        atomic_write_bytes(src / SCENE_GT, json_bytes({int(k): v for k, v in gt.items()}))
+        for name, data in (extra or {}).items():
+            atomic_write_bytes(src / name, data)
+        camera = source_root / CAMERA_FILE
+        if camera.is_file():
+            cam = load_json(camera, "a BOP camera.json")
+            self.check_camera(np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]]), (cam["width"], cam["height"]))
+        self.split_dir.mkdir(parents=True, exist_ok=True)
+        os.replace(src, final)
+        return final
+
     # -- shared by the scenes ---------------------------------------------------------------------
 
     def renderer(self) -> Renderer:
