@@ -27,6 +27,8 @@ def collect(
     labels: Annotated[str, typer.Option("--labels", help="fused: one pose per object per scene from every view (scene fusion); per_frame: each frame judged alone.")] = "fused",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the world and of the run.")] = 0,
     models: ModelsOption = None,
+    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Collect in this many simulated cells at once, one Ray worker each (default: one process, no Ray).")] = None,
+    address: Annotated[str | None, typer.Option("--address", help="A running Ray cluster to put the workers on (default: a local one on this machine's cores).")] = None,
     cache: CacheOption = None,
 ) -> None:
     """Present objects, initialize and track their poses over the way points, fuse each scene's views into labels, push or grasp, repeat."""
@@ -56,13 +58,34 @@ def collect(
         )
     except ValueError as e:
         raise UserError(str(e)) from e
+    if address and not workers:
+        raise UserError("--address needs --workers (how many cells to run on the cluster)")
     catalog = Catalog(cache)
-    with _renderer() as renderer:
-        perception = resolve_models(prof, models, catalog, cache, renderer)
-        with make_world(WorldConfig(seed=seed), catalog, cache) as world:
-            summary = collect_in_cell(world.robot, world.camera, world.workspace, perception, settings, out, names, renderer=renderer, cache_dir=cache)
+    if workers:
+        summary = _collect_parallel(prof, models, catalog, cache, settings, out, names, WorldConfig(seed=seed), workers, address)
+    else:
+        with _renderer() as renderer:
+            perception = resolve_models(prof, models, catalog, cache, renderer)
+            with make_world(WorldConfig(seed=seed), catalog, cache) as world:
+                summary = collect_in_cell(world.robot, world.camera, world.workspace, perception, settings, out, names, renderer=renderer, cache_dir=cache)
     s = dataset_stats(out)
     per = ", ".join(f"{n} {c:,}" for n, c in s.instances_per_object.items()) or "none"
     typer.echo(f"{out}: {s.scenes} scenes, {s.images:,} images, {s.instances:,} instances ({per}); "
                f"{summary.interventions} human interventions in {summary.scenes} scenes")
     typer.echo(f"run log: {out / 'collect_log.jsonl'}; look at the labels with `selfpose dataset show {out}`")
+
+
+def _collect_parallel(prof, models: str | None, catalog, cache, settings, out: Path, names: list[str], world, workers: int, address: str | None):
+    """``--workers``: every cell loads the model set itself; the driver only resolves its name and moves the scenes in."""
+    from selfpose.cli.cell import SimulatedCell
+    from selfpose.collect.parallel import collect_parallel
+    from selfpose.train.perception import resolve_set
+
+    model_set = resolve_set(prof, models, catalog, cache)
+    if model_set.profile != prof.name:
+        raise UserError(f"model set {model_set.name!r} belongs to the {model_set.profile} profile, not {prof.name}")
+    unknown = [n for n in names if n not in model_set.autoencoders]
+    if unknown:
+        raise UserError(f"the networks of {model_set.name} do not know {', '.join(unknown)}")
+    cell = SimulatedCell(model_set.name, settings, world, str(cache) if cache else None)
+    return collect_parallel(cell, settings, out, names, {n: catalog.get(n) for n in names}, workers=workers, address=address)

@@ -8,7 +8,8 @@ truth recording), the loop itself never sees the world's truth.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 from selfpose.collect.interaction import Interactor
 from selfpose.collect.loop import Collector, CollectSettings, CollectSummary, FrameHook
@@ -24,7 +25,14 @@ def collect_in_cell(robot: Robot, camera: Camera, workspace: Workspace, percepti
     The robot interacts between scenes unless ``settings.interaction`` is ``"none"``;
     ``on_frame`` and ``per_frame_out`` are :meth:`Collector.run`'s and the Collector's.
     """
+    with cell_collector(robot, camera, workspace, perception, settings, renderer=renderer, cache_dir=cache_dir, on_frame=on_frame) as collector:
+        return collector.run(out, list(objects), progress=progress, per_frame_out=per_frame_out)
+
+
+@contextmanager
+def cell_collector(robot: Robot, camera: Camera, workspace: Workspace, perception, settings: CollectSettings, *, renderer=None, cache_dir=None,
+                   on_frame: FrameHook | None = None) -> Iterator[Collector]:
+    """The collector of one cell: ``perception``'s initializer, the interactor (unless ``settings.interaction`` is ``"none"``), the loop."""
     with PoseInitializer(perception, renderer=renderer, cache_dir=cache_dir) as init:
         interactor = Interactor(robot, camera, workspace, perception.models, cache_dir=cache_dir) if settings.interaction != "none" else None
-        collector = Collector(robot, camera, workspace, init, interactor, settings, on_frame=on_frame)
-        return collector.run(out, list(objects), progress=progress, per_frame_out=per_frame_out)
+        yield Collector(robot, camera, workspace, init, interactor, settings, on_frame=on_frame)
