@@ -322,8 +322,13 @@ def _two_object_sweep(renderer, perception):
     return list(T_base_obj), camera, frame
 
 
-def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perception):
-    """The camera circles a two-object scene; forward kinematics (here: exact) moves the particles and the verified poses, the filter follows."""
+@pytest.mark.parametrize("carried_first", [False, True], ids=["filter_every_frame", "carried_first"])
+def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perception, carried_first):
+    """The camera circles a two-object scene; forward kinematics (here: exact) moves the particles and the verified poses, the filter follows.
+
+    Both orders: the filter steps every frame and competes with the carried poses, or (as
+    collection tracks) the carried poses are checked first and the filter runs only where one fails.
+    """
     from selfpose.estimation.tracking import PoseTracker, TrackSettings
 
     names, camera, frame = _two_object_sweep(renderer, perception)
@@ -333,7 +338,7 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
     init.detector = _stub(perception, masks, depth)
     start = init(rgb, depth, K, names)
     assert all(p.accepted for p in start), [p.verdict.reason for p in start]
-    tracker = PoseTracker(init, TrackSettings(particles=80), seed=3)
+    tracker = PoseTracker(init, TrackSettings(particles=80, carried_first=carried_first), seed=3)
     tracker.start(start, K, T0)
     saved = 0
     for i in range(1, 7):
@@ -347,7 +352,10 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
             assert p.T_cam_obj is not None
             err = add_s(p.T_cam_obj[:3, :3], p.T_cam_obj[:3, 3], T[:3, :3], T[:3, 3], perception.models[n].vertices)
             assert err < 0.02, f"frame {i}, {n}: ADD-S {err * 1000:.1f} mm"
-        assert out.times["filter"] > 0 and out.times["motion"] > 0
+        if not carried_first:
+            assert out.times["filter"] > 0 and out.times["motion"] > 0
+        else:  # no filter step only where the carried pose passed (and was not challenged)
+            assert all(n in out.carried and out.poses[n].accepted for n in names if out.poses[n].T_filter is None)
     assert saved >= 4  # most frames verified for both objects
 
 
@@ -383,7 +391,7 @@ def test_a_filter_step_that_jumps_away_cannot_throw_away_a_verified_pose(rendere
     rgb, depth, masks, truth = frame(camera(4.0))
     outs = {}
     for carry in (True, False):
-        tracker = PoseTracker(init, TrackSettings(particles=60, carry_verified=carry), seed=3)
+        tracker = PoseTracker(init, TrackSettings(particles=60, carry_verified=carry, carried_first=False), seed=3)
         tracker.start(start, K, camera(0.0))
         init.detector = _stub(perception, masks, depth)
         with monkeypatch.context() as m:
@@ -406,6 +414,45 @@ def test_a_filter_step_that_jumps_away_cannot_throw_away_a_verified_pose(rendere
     can = out.poses["tomato_soup_can"]
     assert can.accepted and "tomato_soup_can" in out.carried and kept.tracks["tomato_soup_can"].filter is not None
     assert err("tomato_soup_can", can, truth["tomato_soup_can"]) < 0.01
+
+
+def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fails(renderer, objects, perception):
+    """The box's carried pose is moved 30 cm away, off the table's objects: it fails, the box's filter steps and finds it.
+
+    On the next frames an object whose carried pose passes keeps it without a filter
+    step (no filter estimate), except on every 4th such frame in a row, when the filter
+    challenges it; one whose carried pose fails gets the filter's.
+    """
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame = _two_object_sweep(renderer, perception)
+    init = _initializer(perception, renderer)
+    rgb, depth, masks, truth = frame(camera(0.0))
+    init.detector = _stub(perception, masks, depth)
+    start = init(rgb, depth, K, names)
+    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+    tracker = PoseTracker(init, TrackSettings(particles=80), seed=3)
+    tracker.start(start, K, camera(0.0))
+    tracker.tracks["cracker_box"].T_base_obj = _pose(np.eye(3), [0.0, 0.3, 0.0]) @ tracker.tracks["cracker_box"].T_base_obj
+    rgb, depth, masks, truth = frame(camera(4.0))
+    init.detector = _stub(perception, masks, depth)
+    out = tracker.update(rgb, depth, K, camera(4.0))
+    box = out.poses["cracker_box"]
+    assert box.T_filter is not None and "cracker_box" not in out.carried and box.accepted, box.verdict.reason
+    assert add_s(box.T_cam_obj[:3, :3], box.T_cam_obj[:3, 3], truth["cracker_box"][:3, :3], truth["cracker_box"][:3, 3], perception.models["cracker_box"].vertices) < 0.01
+    assert out.times["filter"] > 0 and out.times["motion"] > 0
+    stepped = {n: [] for n in names}  # per frame after the first: whether the object's filter stepped
+    for i in range(2, 10):
+        rgb, depth, masks, truth = frame(camera(4.0 * i))
+        init.detector = _stub(perception, masks, depth)
+        kept_before = {n: tr.unchallenged for n, tr in tracker.tracks.items()}
+        out = tracker.update(rgb, depth, K, camera(4.0 * i))
+        for n, p in out.poses.items():
+            stepped[n].append(p.T_filter is not None)
+            if p.T_filter is None:  # no filter step: the carried pose passed first and stays
+                assert n in out.carried and p.accepted and kept_before[n] + 1 < tracker.settings.challenge_every
+    # the box's verified pose is carried again: its filter is skipped, but challenged every 4th frame in a row
+    assert stepped["cracker_box"].count(False) >= 4 and any(stepped["cracker_box"][k] for k in range(3, 8))
 
 
 def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_within_the_margin():

@@ -73,6 +73,8 @@ class TrackSettings:
     encoder_bf16: bool = False  # RoIs encoded under bfloat16 autocast (see FilterSettings.encoder_bf16)
     carry_verified: bool = True  # the last verified pose, moved by forward kinematics, competes with the filter's every frame
     switch_margin_m: float = 0.001  # the filter's passed pose replaces a passed carried one only with a depth error lower by this
+    carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
+    challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
 
 
 @dataclass
@@ -87,6 +89,9 @@ class Track:
     started_by: str = ""  # how the current track began: the initialization's method ("detection", "global")
     T_base_obj: np.ndarray | None = None  # the last pose that passed the gate and the shape check, in the robot's base frame
     T_base_shape: np.ndarray | None = None  # the last pose that passed the shape check (carried while T_base_obj is None)
+    T_base_particles: np.ndarray | None = None  # the camera (base frame) the filter's particles are expressed in (the motion update catches up from it)
+    restart: np.ndarray | None = None  # carried_first: T_cam_obj (in that camera) the particles start again around before the filter's next step
+    unchallenged: int = 0  # carried_first: frames in a row its carried pose passed without the filter competing
 
     @property
     def carried(self) -> np.ndarray | None:
@@ -147,6 +152,7 @@ class PoseTracker:
         if pose.T_cam_obj is not None:
             tr.filter = self._make_filter(tr)
             tr.filter.init_at(pose.T_cam_obj, K, spread_px=self.settings.start_spread_px, spread_m=self.settings.start_spread_m)
+            tr.T_base_particles = self._T_base_cam.copy()
         return tr
 
     def _make_filter(self, tr: Track) -> PoseRBPF:
@@ -169,9 +175,12 @@ class PoseTracker:
         """
         if self._T_base_cam is None:
             raise RuntimeError("start the tracker from initialized poses first")
-        s, init = self.settings, self.initializer
-        out = TrackedFrame(poses={})
+        s = self.settings
         T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        if s.carried_first and s.verify and s.carry_verified:
+            return self._update_carried_first(rgb, depth, K, T_base_cam, hints, table_z_m)
+        init = self.initializer
+        out = TrackedFrame(poses={})
         T_new_old = invert(T_base_cam) @ self._T_base_cam
         self._T_base_cam = T_base_cam.copy()
         names = self.names
@@ -181,6 +190,7 @@ class PoseTracker:
         for tr in self.tracks.values():
             if tr.filter is not None:
                 tr.filter.move(T_new_old, K, s.translation_noise_m, s.rotation_noise_rad)
+                tr.T_base_particles = T_base_cam.copy()
         out.times["motion"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -188,8 +198,110 @@ class PoseTracker:
         out.times["segmentation"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        results: dict[str, ObjectPose] = {}
+        results = self._filter_results(list(self.tracks), rgb, depth, K, masks)
+        out.times["filter"] = time.perf_counter() - t0
+
+        if s.verify:
+            t0 = time.perf_counter()
+            posed = [n for n in names if results[n].T_cam_obj is not None]
+            init.verifier.verify(posed, results, rgb, depth, K, masks, support)
+            if s.carry_verified:
+                out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks, support)
+            self._follow(results, out.carried, K, T_base_cam)
+            out.times["verification"] = time.perf_counter() - t0
+        return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
+
+    def _update_carried_first(self, rgb, depth, K, T_base_cam: np.ndarray, hints, table_z_m) -> TrackedFrame:
+        """One update as collection runs it: the carried poses first, the filter only for the objects whose carried pose failed.
+
+        Per frame: segmentation; every carried pose (the last verified one, by forward
+        kinematics) rendered together, refined and gated. An object whose carried pose
+        passed the gate and the shape check keeps it, and its filter is skipped: the
+        particles would start again around that pose anyway (the rule keeps a passed
+        carried pose unless the filter's explains the depth clearly better, which on the
+        benchmark's sweep never happened), except every ``challenge_every``-th frame in a
+        row, when its filter competes all the same (a wrong pose that passes the gate
+        would otherwise stay for good). For the others (no carried pose, or it failed,
+        or challenged): the motion update of their particles, the filter step, the
+        filter's pose refined and gated beside the poses kept, and :func:`better_candidate`
+        between it and the carried one. Then re-initialization of the lost objects.
+        """
+        s, init = self.settings, self.initializer
+        out = TrackedFrame(poses={})
+        self._T_base_cam = T_base_cam.copy()
+        names = self.names
+        support = table_plane(T_base_cam, table_z_m) if table_z_m is not None else None
+
+        t0 = time.perf_counter()
+        masks = init.segment(rgb, depth, names, hints)[1]
+        out.times["segmentation"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        carried: dict[str, ObjectPose] = {}
         for n, tr in self.tracks.items():
+            if tr.carried is not None:
+                carried[n] = ObjectPose(n, invert(T_base_cam) @ tr.carried, Verdict.failed("not evaluated"), method=tr.started_by)
+        if carried:
+            init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support)
+        challenge = s.challenge_every
+        kept = {n: c for n, c in carried.items() if c.verdict.rank == 3 and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
+        out.times["verification"] = time.perf_counter() - t0
+
+        rest = [n for n in names if n not in kept]
+        t0 = time.perf_counter()
+        for n in rest:
+            self._catch_up(self.tracks[n], K, T_base_cam)
+        out.times["motion"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        results = {**kept, **self._filter_results(rest, rgb, depth, K, masks)}
+        out.times["filter"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        posed = [n for n in rest if results[n].T_cam_obj is not None]
+        if posed:
+            init.verifier.verify(posed, results, rgb, depth, K, masks, support)
+        out.carried = list(kept)
+        for n in rest:
+            if n in carried and better_candidate(results[n], carried[n], s.switch_margin_m) is carried[n]:
+                r, c = results[n], carried[n]
+                c.T_filter, c.filter_score = r.T_filter, r.filter_score  # what the filter said, as when it competed every frame
+                c.times = {k: r.times.get(k, 0.0) + c.times.get(k, 0.0) for k in c.times}
+                results[n] = c
+                out.carried.append(n)
+        won_late = [n for n in out.carried if n not in kept]
+        if won_late:
+            init.verifier.check_intersections([n for n in results if n not in out.carried], results)
+        for n in out.carried:  # the particles start again around the carried pose, when next needed
+            tr = self.tracks[n]
+            tr.restart, tr.T_base_particles = results[n].T_cam_obj.copy(), T_base_cam.copy()
+        for n, tr in self.tracks.items():
+            tr.unchallenged = tr.unchallenged + 1 if n in kept else 0
+        for n in rest:
+            r, tr = results[n], self.tracks[n]
+            if n not in out.carried and s.follow_refinement and r.accepted and r.T_filter is not None:
+                tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
+        out.times["verification"] += time.perf_counter() - t0
+        return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
+
+    def _catch_up(self, tr: Track, K, T_base_cam: np.ndarray) -> None:
+        """Bring a filter skipped since its carried pose last won up to this frame: particles around that pose, then one motion update."""
+        s = self.settings
+        if tr.restart is not None:
+            if tr.filter is None:  # lost, and found again where it was verified
+                tr.filter = self._make_filter(tr)
+            tr.filter.init_at(tr.restart, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
+            tr.restart = None
+        if tr.filter is not None and tr.T_base_particles is not None:
+            tr.filter.move(invert(T_base_cam) @ tr.T_base_particles, K, s.translation_noise_m, s.rotation_noise_rad)
+        tr.T_base_particles = T_base_cam.copy()
+
+    def _filter_results(self, names: Sequence[str], rgb, depth, K, masks) -> dict[str, ObjectPose]:
+        """The filter's estimate of each of ``names`` (a step on the frame, or the particles alone without ``filter_step``); lost ones unposed."""
+        s = self.settings
+        results: dict[str, ObjectPose] = {}
+        for n in names:
+            tr = self.tracks[n]
             if tr.filter is None:
                 results[n] = ObjectPose(n, None, Verdict.failed("lost"), method=tr.started_by)
                 continue
@@ -199,24 +311,23 @@ class PoseTracker:
             else:
                 est = tr.filter.estimate(K)
             results[n] = ObjectPose(n, est.T_cam_obj, Verdict.failed("not evaluated"), method=tr.started_by, T_filter=est.T_cam_obj, filter_score=est.score)
-        out.times["filter"] = time.perf_counter() - t0
+        return results
 
-        if s.verify:
-            t0 = time.perf_counter()
-            posed = [n for n in names if results[n].T_cam_obj is not None]
-            init.verifier.verify(posed, results, rgb, depth, K, masks, support)
-            if s.carry_verified:
-                out.carried = self._compete(results, T_base_cam, rgb, depth, K, masks, support)
-            for n in names:
-                r, tr = results[n], self.tracks[n]
-                if n in out.carried:  # the particles follow the winner
-                    if tr.filter is None:  # lost, and found again where it was verified
-                        tr.filter = self._make_filter(tr)
-                    tr.filter.init_at(r.T_cam_obj, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
-                elif s.follow_refinement and r.accepted and r.T_filter is not None:
-                    tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
-            out.times["verification"] = time.perf_counter() - t0
+    def _follow(self, results: dict[str, ObjectPose], carried: list[str], K, T_base_cam: np.ndarray) -> None:
+        """The particles follow the winner: around the carried pose where it won, else by the accepted refinement's correction."""
+        s = self.settings
+        for n, tr in self.tracks.items():
+            r = results[n]
+            if n in carried:
+                if tr.filter is None:  # lost, and found again where it was verified
+                    tr.filter = self._make_filter(tr)
+                tr.filter.init_at(r.T_cam_obj, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
+                tr.T_base_particles = T_base_cam.copy()
+            elif s.follow_refinement and r.accepted and r.T_filter is not None:
+                tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
 
+    def _finish(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, T_base_cam, hints, support) -> TrackedFrame:
+        """Update each track from its result, re-initialize the lost objects, return the frame."""
         for n, tr in self.tracks.items():
             tr.pose = results[n]
             tr.failures = 0 if results[n].accepted else tr.failures + 1
@@ -224,7 +335,7 @@ class PoseTracker:
                 tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
             if results[n].verdict.shape:
                 tr.T_base_shape = T_base_cam @ results[n].T_cam_obj
-        if s.verify:
+        if self.settings.verify:
             self._reinitialize(out, results, rgb, depth, K, hints, support)
         out.poses = results
         return out
