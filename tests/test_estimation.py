@@ -25,7 +25,7 @@ from selfpose.perception.depth_codebook import build_depth_codebook
 from selfpose.perception.models import load_autoencoder
 from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera
 from selfpose.perception.rotation_grid import RotationGrid
-from selfpose.rotations import axis_angle, rot_x, rot_y
+from selfpose.rotations import axis_angle, rot_x, rot_y, rotation_angle
 from selfpose.train.autoencoder import train_autoencoder
 from selfpose.train.profiles import AutoencoderTraining
 
@@ -320,6 +320,43 @@ def _two_object_sweep(renderer, perception):
         return rgb, depth, dict(zip(T_base_obj, masks)), {n: T for n, (_, T) in zip(T_base_obj, items)}
 
     return list(T_base_obj), camera, frame
+
+
+def test_the_posterior_on_the_cells_with_prior_mass_gives_the_dense_posterior_s_estimate(renderer, objects, perception):
+    """Tracking's filter computes the likelihood only where the prior has mass; on a fixed sweep its estimates match the dense ones.
+
+    Tolerance: 1 mm and 1°. The two filters draw the same noise; the weights differ by the
+    mass below the floor (at most 10⁻⁹ of the peak per cell), so resampling may pick a
+    neighbouring particle now and then.
+    """
+    from selfpose.estimation.tracking import TrackSettings
+    from selfpose.geometry import invert
+
+    names, camera, frame = _two_object_sweep(renderer, perception)
+    init = _initializer(perception, renderer)
+    base = replace(init.settings.filter, particles=100, rotation_blur_passes=0, seed=5)
+    noise = TrackSettings()
+    rgb, depth, masks, truth = frame(camera(0.0))
+    for n in names:
+        sparse, dense = (init.make_filter(n, seed=5, settings=replace(base, prior_floor=f)) for f in (1e-9, 0.0))
+        for f in (sparse, dense):
+            f.init_at(truth[n], K, spread_px=3.0, spread_m=0.005)
+        T_prev, restricted = camera(0.0), []
+        for i in range(1, 7):
+            T_base_cam = camera(4.0 * i)
+            rgb, depth, masks, truth = frame(T_base_cam)
+            estimates = []
+            for f in (sparse, dense):
+                f.move(invert(T_base_cam) @ T_prev, K, noise.translation_noise_m, noise.rotation_noise_rad)
+                if f is sparse:
+                    cells = f._cells_with_mass()
+                    restricted.append(cells is not None)  # fewer than half the cells (here 7-28%)
+                estimates.append(f.step(rgb, depth, K, masks[n]).T_cam_obj)
+            T_prev = T_base_cam
+            a, b = estimates
+            assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.001, f"{n}, frame {i}"
+            assert np.degrees(rotation_angle(a[:3, :3], b[:3, :3])) < 1.0, f"{n}, frame {i}"
+        assert all(restricted)  # the cheap path was the one taken
 
 
 @pytest.mark.parametrize("carried_first", [False, True], ids=["filter_every_frame", "carried_first"])

@@ -67,6 +67,7 @@ class FilterSettings:
     depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
     depth_top_k: int = 8  # rotations per particle whose depth is compared
     encoder_bf16: bool = False  # encode RoIs under bfloat16 autocast, channels-last (AMX/AVX-512 CPUs; see docs/collection.md)
+    prior_floor: float = 1e-9  # the likelihood is computed only on grid cells whose prior reaches this share of the largest (0: every cell)
     global_particles: int = 900  # global initialization: particles spread over the image
     global_steps: int = 6
     seed: int = 0
@@ -234,10 +235,18 @@ class PoseRBPF:
         codes = self._encode(rois)
         sim = codes @ self._codes.T  # (N, G) cosine similarities
         self.last_score = float(sim.max())
-        lik = self._likelihood(sim)
         empty = torch.from_numpy(masks.reshape(len(masks), -1).sum(1) < 0.02 * masks[0].size)
-        lik[empty] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
-        post = lik.mul_(self.rotations)
+        cells = self._cells_with_mass()
+        if cells is None:
+            lik = self._likelihood(sim)
+            lik[empty] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
+            post = lik.mul_(self.rotations)
+        else:  # the prior is (numerically) zero elsewhere: so is the posterior
+            top = float(self.last_score)
+            lik = self._likelihood(sim[:, cells], top)
+            lik[empty] = 1e-6
+            post = torch.zeros_like(self.rotations)
+            post[:, cells] = lik.mul_(self.rotations[:, cells])
         if self.settings.use_depth:
             post = self._depth_update(post, depth, K, mask)
         total = post.sum(1)
@@ -282,9 +291,22 @@ class PoseRBPF:
             codes = self.net.encode(x.contiguous(memory_format=torch.channels_last)).float()
         return torch.nn.functional.normalize(codes, dim=1)
 
-    def _likelihood(self, sim: torch.Tensor) -> torch.Tensor:
-        """exp(−½ ((1 − s/s_max)/σ)²) for similarities (N, G), computed in place (``sim`` is consumed)."""
-        top = float(sim.max().clamp_min(1e-6))
+    def _cells_with_mass(self) -> torch.Tensor | None:
+        """Indices of the grid cells where some particle's prior reaches ``prior_floor`` of the largest; None when that is most cells (the dense path is cheaper).
+
+        A tracked object's distributions sit around one rotation, a few hundred of the
+        grid's cells: the likelihood elsewhere would be multiplied by (almost) zero.
+        """
+        floor = self.settings.prior_floor
+        if floor <= 0:
+            return None
+        peak = self.rotations.amax(0)
+        cells = torch.nonzero(peak >= floor * float(peak.max())).squeeze(1)
+        return cells if len(cells) < 0.5 * self.grid.size else None
+
+    def _likelihood(self, sim: torch.Tensor, top: float | None = None) -> torch.Tensor:
+        """exp(−½ ((1 − s/s_max)/σ)²) for similarities (N, G), computed in place (``sim`` is consumed); ``top``: s_max when ``sim`` is a part."""
+        top = max(float(sim.max()) if top is None else top, 1e-6)
         return sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5).exp_()
 
     def _depth_update(self, post: torch.Tensor, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> torch.Tensor:
