@@ -13,6 +13,7 @@ score). Variants:
   filter only for objects whose carried pose fails, and every 4th frame in a row to
   challenge a passing one);
 - ``carried_first_unchallenged``: the same without the challenge;
+- ``carried_first_two_rounds``: the carried poses refined in two rounds, as a fresh pose is (default: one);
 - ``fk_only``: forward kinematics alone (no image), the drift floor.
 
 Per variant: median seconds per update and its rate, the median time per stage, how
@@ -46,6 +47,7 @@ VARIANTS = {
     "filter_every_frame": TrackSettings(carried_first=False),
     "carried_first": TrackSettings(),
     "carried_first_unchallenged": TrackSettings(challenge_every=0),
+    "carried_first_two_rounds": TrackSettings(carried_refine_rounds=None),
     "fk_only": TrackSettings(filter_step=False, verify=False),
 }
 

@@ -32,6 +32,22 @@ pose ``T_base_cam`` from forward kinematics:
    loss instead of drifting); one that stays lost is tried after twice, four and
    eight times as many frames, so a hidden object does not stall the sweep.
 
+The order above is ``carried_first=False`` (the filter steps for every object on every
+frame). Collection tracks ``carried_first`` (the default), which gives the same poses
+at a third of the cost (benchmarks/bench_tracking.py). Per frame it runs:
+
+- segmentation of the frame (one detector pass);
+- every carried pose rendered together, refined (one round: it was refined on an
+  earlier frame) and gated;
+- for each object whose carried pose did not pass the gate and the shape check, or
+  passed ``challenge_every`` frames in a row: its motion update (caught up from the
+  frame its particles were last set in), its filter step, its pose refined and
+  gated beside the poses kept, and the rule between it and the carried pose;
+- re-initialization of the lost objects.
+
+Skipped: the filter step of an object whose carried pose passed (its particles would
+start again around that pose anyway) and the motion update of its particles.
+
 Judged alone, a frame is worth saving when every object's pose passed the gate
 (:attr:`TrackedFrame.all_accepted`); the collection loop fuses the frames of a
 scene instead (:mod:`selfpose.estimation.fusion`). ``filter_step=False`` tracks by forward
@@ -75,6 +91,7 @@ class TrackSettings:
     switch_margin_m: float = 0.001  # the filter's passed pose replaces a passed carried one only with a depth error lower by this
     carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
     challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
+    carried_refine_rounds: int | None = 1  # carried_first: refinement rounds of the carried poses, refined on an earlier frame (None: the verifier's 2)
 
 
 @dataclass
@@ -242,7 +259,7 @@ class PoseTracker:
             if tr.carried is not None:
                 carried[n] = ObjectPose(n, invert(T_base_cam) @ tr.carried, Verdict.failed("not evaluated"), method=tr.started_by)
         if carried:
-            init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support)
+            init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds)
         challenge = s.challenge_every
         kept = {n: c for n, c in carried.items() if c.verdict.rank == 3 and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
         out.times["verification"] = time.perf_counter() - t0

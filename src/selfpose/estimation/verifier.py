@@ -46,7 +46,8 @@ class PoseVerifier:
             self._sdfs[name] = cached_sdf(self.perception.models[name], cache_dir=self.cache_dir)
         return self._sdfs[name]
 
-    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict, support: np.ndarray | None = None) -> None:
+    def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict, support: np.ndarray | None = None,
+               rounds: int | None = None) -> None:
         """SDF-refine (if enabled) and evaluate the poses of ``names`` in place, all posed objects rendered together.
 
         ``results`` maps every object on the table to its :class:`ObjectPose` (those not in
@@ -54,9 +55,10 @@ class PoseVerifier:
         (detection or None, segmentation mask (H, W) bool or None), as ``PoseInitializer.segment`` gives.
         ``support``: the table's plane (n, d) (4,) in the camera's frame, where known
         (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
+        ``rounds``: refinement rounds (default the settings'; a pose refined on the last frame needs fewer).
         """
         if self.refinement:
-            self._refine(names, results, rgb, depth, K, masks)
+            self._refine(names, results, rgb, depth, K, masks, rounds)
         self._evaluate(names, results, rgb, depth, K, masks, support)
 
     def check_intersections(self, names: Sequence[str], results: dict[str, ObjectPose]) -> None:
@@ -91,13 +93,13 @@ class PoseVerifier:
             fn(n, r, mask if mask is not None else visible & (depth > 0), visible, out)
             r.times[stage] += share + time.perf_counter() - t1
 
-    def _refine(self, pending, results, rgb, depth, K, masks) -> None:
+    def _refine(self, pending, results, rgb, depth, K, masks, rounds: int | None = None) -> None:
         s = self.refine_settings
 
         def refine(n, r, predicted, visible, out):
             r.T_cam_obj = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, visible, out.depth, s).T_cam_obj
 
-        for _ in range(s.rounds):
+        for _ in range(s.rounds if rounds is None else rounds):
             self._for_each_rendered("refinement", pending, results, depth, K, masks, refine)
 
     def _evaluate(self, pending, results, rgb, depth, K, masks, support=None) -> None:
