@@ -175,6 +175,20 @@ class KillingTracker(OracleTracker):
         return super().update(rgb, depth, K, T_base_cam, hints, table_z_m)
 
 
+class SlowTracker(OracleTracker):
+    """The oracle tracker, which sleeps ``seconds`` at the first frame of scene ``scene`` (so that later scenes finish first)."""
+
+    def __init__(self, world, scene: int, seconds: float, initializer=None):
+        super().__init__(world, initializer=initializer)
+        self.scene, self.seconds, self.index, self.slept = scene, seconds, -1, False
+
+    def update(self, rgb, depth, K, T_base_cam, hints=None, table_z_m=None):
+        if self.index == self.scene and not self.slept:
+            self.slept = True
+            time.sleep(self.seconds)
+        return super().update(rgb, depth, K, T_base_cam, hints, table_z_m)
+
+
 @dataclass(frozen=True)
 class OracleCell:
     """A parallel worker's cell with the oracle-backed collector (picklable: Ray workers open it); ``kill_scene``: that scene's worker kills itself once."""
@@ -183,6 +197,8 @@ class OracleCell:
     cache: str | None = None
     kill_scene: int | None = None
     marker: str | None = None
+    truth: bool = False  # record the truth of each labelled frame into the scene's staging folder, as the main job's cells do
+    slow_scene: int | None = None  # that scene sleeps 5 s at its first frame: the scenes after it finish first
 
     @contextmanager
     def __call__(self, worker: int):
@@ -199,7 +215,21 @@ class OracleCell:
                     return t
 
                 collector.tracker_factory = tracker
-            yield WorkerCell(collector)
+            if self.slow_scene is not None:
+                initializer = collector.initializer
+
+                def slow(seed: int) -> SlowTracker:
+                    t = SlowTracker(world, self.slow_scene, 5.0, initializer)
+                    t.index = seed
+                    return t
+
+                collector.tracker_factory = slow
+            staging: list[Path | None] = [None]
+            if self.truth:
+                from selfpose.evaluate.job import TruthRecordingCell
+
+                collector.on_frame = TruthRecordingCell.frame_hook(self, world, lambda: staging[0])
+            yield WorkerCell(collector, begin_scene=lambda folder: staging.__setitem__(0, folder))
 
 
 if __name__ == "__main__":  # the run test_collect.py kills: python collect_doubles.py OUT SCENES [sweep|interaction|writing MARKER]

@@ -322,6 +322,17 @@ def _two_object_sweep(renderer, perception):
     return list(T_base_obj), camera, frame
 
 
+def _started_sweep(renderer, perception):
+    """The sweep scene, an initializer, and both objects initialized (and verified) at azimuth 0: (names, camera, frame, init, start)."""
+    names, camera, frame = _two_object_sweep(renderer, perception)
+    init = _initializer(perception, renderer)
+    rgb, depth, masks, truth = frame(camera(0.0))
+    init.detector = _stub(perception, masks, depth)
+    start = init(rgb, depth, K, names)
+    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+    return names, camera, frame, init, start
+
+
 def test_the_posterior_on_the_cells_with_prior_mass_gives_the_dense_posterior_s_estimate(renderer, objects, perception):
     """Tracking's filter computes the likelihood only where the prior has mass; on a fixed sweep its estimates match the dense ones.
 
@@ -368,13 +379,8 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
     """
     from selfpose.estimation.tracking import PoseTracker, TrackSettings
 
-    names, camera, frame = _two_object_sweep(renderer, perception)
-    init = _initializer(perception, renderer)
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
     T0 = camera(0.0)
-    rgb, depth, masks, truth = frame(T0)
-    init.detector = _stub(perception, masks, depth)
-    start = init(rgb, depth, K, names)
-    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
     tracker = PoseTracker(init, TrackSettings(particles=80, carried_first=carried_first), seed=3)
     tracker.start(start, K, T0)
     saved = 0
@@ -406,12 +412,7 @@ def test_a_filter_step_that_jumps_away_cannot_throw_away_a_verified_pose(rendere
     from selfpose.estimation.rbpf import FilterEstimate
     from selfpose.estimation.tracking import PoseTracker, TrackSettings
 
-    names, camera, frame = _two_object_sweep(renderer, perception)
-    init = _initializer(perception, renderer)
-    rgb, depth, masks, truth = frame(camera(0.0))
-    init.detector = _stub(perception, masks, depth)
-    start = init(rgb, depth, K, names)
-    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
 
     step = PoseRBPF.step
     jump = _pose(rot_x(np.pi / 2), [0.08, 0.0, 0.0])
@@ -462,12 +463,7 @@ def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fai
     """
     from selfpose.estimation.tracking import PoseTracker, TrackSettings
 
-    names, camera, frame = _two_object_sweep(renderer, perception)
-    init = _initializer(perception, renderer)
-    rgb, depth, masks, truth = frame(camera(0.0))
-    init.detector = _stub(perception, masks, depth)
-    start = init(rgb, depth, K, names)
-    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
     tracker = PoseTracker(init, TrackSettings(particles=80), seed=3)
     tracker.start(start, K, camera(0.0))
     tracker.tracks["cracker_box"].T_base_obj = _pose(np.eye(3), [0.0, 0.3, 0.0]) @ tracker.tracks["cracker_box"].T_base_obj

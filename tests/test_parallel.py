@@ -135,3 +135,25 @@ def test_workers_resume_a_dataset_one_process_began(tmp_path, cache, ray_path):
     records = read_run_log(out)
     assert sorted(r.index for r in records) == [0, 1, 2] and summary.scenes == 3
     assert [r.cell for r in sorted(records, key=lambda r: r.index)][:2] == [{}, {}]  # the first two were not collected again
+
+
+def test_the_main_job_s_truth_logs_pair_with_a_parallel_round_s_images_in_dataset_order(tmp_path, cache, ray_path):
+    """``selfpose run --workers``: each cell records its scenes' truth; once the round is in, both truth logs pair with their datasets' images."""
+    from selfpose.evaluate.job import SimulatedRun
+    from selfpose.evaluate.labels import label_errors
+    from selfpose.pipeline.job import MainJob
+
+    job = MainJob(tmp_path / "run", SimulatedRun.harness(small_world_config), "quick", say=lambda _: None, workers=2)
+    cells = job.harness.parallel_cells(0, 1, settings(4), "unused")
+    open_cell = OracleCell(4, str(cache), truth=True, slow_scene=0)  # scene 0 is merged after scenes 1 and 2: out of index order
+    collect_parallel(open_cell, settings(4), job.round_root(1), OBJECTS, _models(), workers=2, per_frame_out=job.ablation_root(1),
+                     on_merged=cells.on_merged, progress=False)
+    cells.finish()
+    records = read_run_log(job.round_root(1))
+    assert [r.index for r in records][:2] != [0, 1] and next(r for r in records if r.index == 0).scene_id != 0  # merged out of order
+    catalog = Catalog()
+    for root in (job.round_root(1), job.ablation_root(1)):
+        errors = label_errors(root, catalog)  # None when the log does not pair up with the images
+        assert errors is not None and set(errors) == set(OBJECTS), root
+        every = [e for v in errors.values() for e in v]
+        assert len(every) == dataset_stats(root).instances and max(every) < 0.002  # each label next to its own frame's truth

@@ -17,7 +17,10 @@ SeedOption = Annotated[int, typer.Option("--seed", min=0, help="Seed of the netw
                                                                  "keep each seed's networks apart with --cache).")]
 
 
-def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 0):
+WorkersOption = Annotated[int | None, typer.Option("--workers", min=1, help="Collect in this many simulated cells at once, one Ray worker each (default: in this process).")]
+
+
+def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 0, workers: int | None = None):
     from dataclasses import replace
 
     from selfpose.evaluate.job import SimulatedRun
@@ -32,7 +35,7 @@ def _job(out: Path, profile: str, cache, rounds: int | None = None, seed: int = 
     if rounds is not None:
         settings = replace(settings, rounds=rounds)
     try:
-        return MainJob(out, SimulatedRun.harness(), replace(get_profile(profile), seed=seed), settings=settings, cache_dir=cache, say=typer.echo)
+        return MainJob(out, SimulatedRun.harness(), replace(get_profile(profile), seed=seed), settings=settings, cache_dir=cache, say=typer.echo, workers=workers)
     except ValueError as e:
         raise UserError(str(e)) from e
 
@@ -42,9 +45,10 @@ def run(
     profile: ProfileOption = "quick",
     cache: CacheOption = None,
     seed: SeedOption = 0,
+    workers: WorkersOption = None,
 ) -> None:
     """The whole loop: catalog, synthetic training, collection, fine-tuning, held-out evaluation, Tables I and II, the pose figure, the report."""
-    report = _job(out, profile, cache, seed=seed).run()
+    report = _job(out, profile, cache, seed=seed, workers=workers).run()
     typer.echo(f"report: {report}" if report else "stopped before the report")
 
 
@@ -54,9 +58,10 @@ def loop(
     profile: ProfileOption = "quick",
     cache: CacheOption = None,
     seed: SeedOption = 0,
+    workers: WorkersOption = None,
 ) -> None:
     """Alternate collection and fine-tuning for --rounds rounds, each collecting with the newest networks; held-out scores after each."""
-    _job(out, profile, cache, rounds=rounds, seed=seed).run_rounds()
+    _job(out, profile, cache, rounds=rounds, seed=seed, workers=workers).run_rounds()
     typer.echo(f"rounds: {out / 'results' / 'rounds.json'}; models: `selfpose models list --profile {profile}`")
 
 

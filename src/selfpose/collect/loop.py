@@ -164,7 +164,7 @@ class SceneRecord:
     error: str = ""
     failed_tries: list[dict[str, str]] = field(default_factory=list)  # per initialization that called for a person: object → reason
     fusion: dict[str, dict] = field(default_factory=dict)  # per object: fused or not, why, candidates, inliers, spread, labelled frames
-    cell: dict = field(default_factory=dict)  # parallel collection: the worker that collected the scene, its pid and peak memory (MB)
+    cell: dict = field(default_factory=dict)  # parallel collection: the worker that collected the scene, its pid, startup and CPU s, peak memory (MB)
 
 
 @dataclass

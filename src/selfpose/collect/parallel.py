@@ -81,6 +81,7 @@ class _Cell:
     def __init__(self, open_cell: CellFactory, worker: int, threads: int):
         import torch
 
+        t0 = time.perf_counter()
         torch.set_num_threads(max(1, threads))
         self.worker = worker
         self._context = open_cell(worker)
@@ -90,8 +91,10 @@ class _Cell:
 
             self.cell.collector.renderer = Renderer()
         self.scenes = 0  # scenes this process collected: the first starts from a fresh setup (a restarted worker is a new world)
+        self.startup_s = round(time.perf_counter() - t0, 1)  # opening the cell: world, renderer, networks
 
     def scene(self, index: int, names: list[str], fresh: bool, staging: str, objects: list[str], per_frame: bool) -> dict:
+        cpu0 = _cpu_seconds()
         staging = Path(staging)
         shutil.rmtree(staging, ignore_errors=True)  # what a killed try of this scene left
         staging.mkdir(parents=True)
@@ -103,7 +106,14 @@ class _Cell:
                 self.cell.begin_scene(staging)
             record = collector.collect_scene(index, names, fresh or self.scenes == 0, writer, ablation)
         self.scenes += 1
-        return {"record": asdict(record), "worker": self.worker, "pid": os.getpid(), "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+        return {"record": asdict(record), "worker": self.worker, "pid": os.getpid(), "startup_s": self.startup_s, "cpu_s": round(_cpu_seconds() - cpu0, 1),
+                "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+def _cpu_seconds() -> float:
+    """CPU time (user + system, every thread) of this process so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def collect_parallel(open_cell: CellFactory, settings: CollectSettings, out: str | os.PathLike, objects: Sequence[str], models: Mapping, *,
@@ -117,7 +127,7 @@ def collect_parallel(open_cell: CellFactory, settings: CollectSettings, out: str
     ``per_frame_out``: the per-frame ablation dataset, as :meth:`Collector.run` writes it.
     ``on_merged(staging, record)``: called for each scene before it is moved in (side
     files its cell wrote under ``staging``). Returns the run's summary with each
-    record's ``cell`` (worker, pid, peak memory).
+    record's ``cell`` (worker, pid, the cell's startup seconds, the scene's CPU seconds, peak memory).
     """
     import ray
     from tqdm import tqdm
@@ -172,13 +182,15 @@ def collect_parallel(open_cell: CellFactory, settings: CollectSettings, out: str
             result = ray.get(ready[0])
             record = _merge(result, staging_root / scene_name(chain[pos]), out, writer, ablation, on_merged)
             summary.add(record)
-            bar.update()
-            bar.set_postfix(images=summary.images, instances=summary.instance_count, busy=f"{len(inflight)}/{len(cells)}",
-                            per_hour=round(summary.images * 3600 / max(time.perf_counter() - t0, 1e-9)))
             if pos + 1 < len(chain):
                 submit(cell, chain, pos + 1)
             else:
                 idle.append(cell)
+                while idle and todo:
+                    submit(idle.pop(0), todo.pop(0), 0)
+            bar.update()
+            bar.set_postfix(images=summary.images, instances=summary.instance_count, busy=f"{len(inflight)}/{len(cells)}",
+                            per_hour=round(summary.images * 3600 / max(time.perf_counter() - t0, 1e-9)))
     finally:
         bar.close()
         for c in cells:
@@ -193,7 +205,7 @@ def _merge(result: dict, staging: Path, out: Path, writer: BopWriter, ablation: 
            on_merged: Callable[[Path, SceneRecord], None] | None) -> SceneRecord:
     """Move one scene a worker returned from its staging folder into the dataset, then log it (see the module docstring for the order)."""
     record = SceneRecord(**result["record"])
-    record.cell = {k: result[k] for k in ("worker", "pid", "peak_rss_mb")}
+    record.cell = {k: result[k] for k in ("worker", "pid", "startup_s", "cpu_s", "peak_rss_mb")}
     if ablation is not None and (staging / "ablation" / DEFAULT_SPLIT / scene_name(record.index)).is_dir():
         shutil.rmtree(ablation.split_dir / scene_name(record.index), ignore_errors=True)  # written by a driver killed before the main scene moved
         ablation.adopt_scene(staging / "ablation", record.index, record.index)

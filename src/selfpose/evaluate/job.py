@@ -16,15 +16,41 @@ import os
 import platform
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from selfpose.cache import atomic_write_bytes
+from selfpose.cli.cell import SimulatedCell
 from selfpose.evaluate.results import Plot, Section, Series, Table, write_section
-from selfpose.pipeline.job import Cell, MainJob, Step
+from selfpose.pipeline.job import Cell, MainJob, ParallelCells, Step
 from selfpose.world.config import WorldConfig
 
 EXPERIMENTS = ("table1", "gap", "poses", "grasping", "example", "gallery", "labels")
+
+
+TRUTH_PIECES = "truth_scenes"  # parallel collection: per scene index, the truth of its frames, until the logs are put together in dataset order
+
+
+def _truth_line(world, frame) -> str:
+    truth = world.oracle.truth(frame)
+    return json.dumps({n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}) + "\n"
+
+
+@dataclass(frozen=True)
+class TruthRecordingCell(SimulatedCell):
+    """A parallel worker's simulated cell whose frame hook writes the truth of each labelled frame into the scene's staging folder (evaluation only)."""
+
+    def frame_hook(self, world, staging):
+        def on_frame(frame, tracked, saved) -> None:  # the loop never sees this
+            if not (saved or tracked.all_accepted):
+                return
+            line = _truth_line(world, frame)
+            for name, kept in (("truth.jsonl", saved), ("ablation_truth.jsonl", tracked.all_accepted)):
+                if kept:
+                    with (staging() / name).open("a") as f:
+                        f.write(line)
+
+        return on_frame
 
 
 def _trim_truth_log(log: Path, root: Path) -> None:
@@ -63,14 +89,37 @@ class SimulatedRun:
             def on_frame(frame, tracked, saved) -> None:  # evaluation only: the loop never sees this
                 if not (saved or tracked.all_accepted):
                     return
-                truth = world.oracle.truth(frame)
-                line = json.dumps({n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}) + "\n"
+                line = _truth_line(world, frame)
                 for log, kept in ((truth_log, saved), (ablation_log, tracked.all_accepted)):  # fused labels; the per-frame ablation's
                     if kept:
                         with log.open("a") as f:
                             f.write(line)
 
             yield Cell(world.robot, world.camera, world.workspace, on_frame)
+
+    def parallel_cells(self, seed: int, round_index: int, settings, model_set: str) -> ParallelCells:
+        """Round ``round_index`` over many cells: each worker records the truth of its scenes' frames; the round's truth logs are put together in dataset order."""
+        from selfpose.collect.loop import read_run_log
+        job, r = self.job, round_index
+        roots = {"truth.jsonl": job.round_root(r), "ablation_truth.jsonl": job.ablation_root(r)}
+        cell = TruthRecordingCell(model_set, settings, self.world_config(seed), str(job.cache_dir) if job.cache_dir else None)
+
+        def on_merged(staging: Path, record) -> None:
+            for name, root in roots.items():
+                piece = staging / name
+                atomic_write_bytes(root / TRUTH_PIECES / f"{record.index:06d}.jsonl", piece.read_bytes() if piece.is_file() else b"")
+
+        def finish() -> None:
+            pieces = {name: root / TRUTH_PIECES for name, root in roots.items()}
+            records = sorted(read_run_log(job.round_root(r)), key=lambda rec: rec.index)
+            by_scene = sorted((rec.scene_id, rec.index) for rec in records if rec.scene_id is not None)
+            ablation = job.ablation_root(r) / "train"
+            ablation_indices = sorted(int(p.name) for p in ablation.iterdir() if p.is_dir() and p.name.isdigit()) if ablation.is_dir() else []
+            for name, order in (("truth.jsonl", [i for _, i in by_scene]), ("ablation_truth.jsonl", ablation_indices)):
+                lines = b"".join((pieces[name] / f"{i:06d}.jsonl").read_bytes() for i in order if (pieces[name] / f"{i:06d}.jsonl").is_file())
+                atomic_write_bytes(roots[name] / "truth.jsonl", lines)
+
+        return ParallelCells(cell, on_merged, finish)
 
     def experiments(self) -> list[Step]:
         """The experiments' stages in order, then the report."""

@@ -141,6 +141,18 @@ class Harness(Protocol):
     def experiments(self) -> list[Step]:
         """The experiments' stages, in order, ending with the report."""
 
+    def parallel_cells(self, seed: int, round_index: int, settings, model_set: str) -> ParallelCells:
+        """For ``workers``: what each Ray worker opens its cell of round ``round_index`` from, and how its side files join the round."""
+
+
+@dataclass
+class ParallelCells:
+    """A round's collection over many cells: the picklable cell factory, the per-scene merge hook, and what runs once all scenes are in."""
+
+    open_cell: Callable
+    on_merged: Callable | None = None
+    finish: Callable[[], None] | None = None
+
 
 class MainJob:
     """One run of the main job into ``out``; :meth:`run` does (or resumes) every stage.
@@ -150,7 +162,7 @@ class MainJob:
 
     def __init__(self, out: str | Path, harness: Callable[[MainJob], Harness], profile: str | Profile = "quick", *,
                  settings: RunSettings | None = None, cache_dir=None, say: Callable[[str], None] = print, progress: bool = True,
-                 stop_after: str | None = None):
+                 stop_after: str | None = None, workers: int | None = None):
         from selfpose.objects.catalog import Catalog
         from selfpose.train.profiles import get_profile
 
@@ -162,6 +174,7 @@ class MainJob:
         self.say = say
         self.progress = progress
         self.stop_after = stop_after  # a stage name: stop once it is done (tests of resuming)
+        self.workers = workers  # collection over this many cells on Ray (None: in this process)
         self.state = RunState.open(self.out, self.profile.name, self.settings)
         self.catalog = Catalog(cache_dir)
         self._perception: dict[str, object] = {}
@@ -293,13 +306,24 @@ class MainJob:
         from selfpose.collect.run import collect_in_cell
         from selfpose.collect.waypoints import DEFAULT_POLICY
 
-        perception = self.perception(self.newest_name(r - 1))
         names = list(self.profile.objects)
         seed = self.settings.seed + 1000 * r
         settings = CollectSettings(scenes=self.settings.scenes_per_round, curriculum=Curriculum(single_object_scenes=len(names) if r == 1 else 0),
                                    policy=replace(DEFAULT_POLICY, frame_step_deg=self.settings.frame_step_deg), seed=seed)
         self.round_root(r).mkdir(parents=True, exist_ok=True)
         self.ablation_root(r).mkdir(parents=True, exist_ok=True)
+        if self.workers:
+            from selfpose.collect.parallel import collect_parallel
+
+            cells = self.harness.parallel_cells(seed, r, settings, self.newest_name(r - 1))
+            summary = collect_parallel(cells.open_cell, settings, self.round_root(r), names, {n: self.catalog.get(n) for n in names}, workers=self.workers,
+                                       per_frame_out=self.ablation_root(r), on_merged=cells.on_merged, progress=self.progress)
+            if cells.finish is not None:
+                cells.finish()
+            self.say(f"    {summary.scenes} scenes on {self.workers} cells, {summary.images} images, {sum(summary.instances.values())} instances, "
+                     f"{summary.interventions} interventions")
+            return
+        perception = self.perception(self.newest_name(r - 1))
         with self.harness.cell(seed, r) as cell:
             summary = collect_in_cell(cell.robot, cell.camera, cell.workspace, perception, settings, self.round_root(r), names, cache_dir=self.cache_dir,
                                       on_frame=cell.on_frame, per_frame_out=self.ablation_root(r), progress=self.progress)
