@@ -117,12 +117,13 @@ def test_planner_goes_around_an_estimated_obstacle_and_every_state_is_free(cache
 def test_rrtstar_plans_too(cache):
     with _world(cache) as world:
         # a short free-space problem: the test is that RRT* runs and returns a checked path, not its speed
-        planner = _planner(world, algorithm="rrtstar", rrtstar_time_s=0.5, try_direct=False, attempts=3)
+        # (its budget is wall time: 0.5 s found none in 3 attempts once on a slowed shared VM, so it gets 2 s)
+        planner = _planner(world, algorithm="rrtstar", rrtstar_time_s=2.0, try_direct=False, attempts=3)
         q_a = np.asarray(READY_JOINTS)
         q_b = world.robot.inverse_kinematics(make_transform(DOWN, [0.45, 0.1, 0.35]), "grasp")
         result = planner.plan(q_a, q_b)
         assert result.ok and result.planner == "rrtstar"
-        assert result.time_s >= 0.5  # RRT* spends its budget
+        assert result.time_s >= 2.0  # RRT* spends its budget
         assert planner.scene.path_is_free(result.path)
         planner.scene.close()
 
