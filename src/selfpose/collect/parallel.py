@@ -129,6 +129,7 @@ def collect_parallel(open_cell: CellFactory, settings: CollectSettings, out: str
     files its cell wrote under ``staging``). Returns the run's summary with each
     record's ``cell`` (worker, pid, the cell's startup seconds, the scene's CPU seconds, peak memory).
     """
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline: Ray sends no usage report
     import ray
     from tqdm import tqdm
 
