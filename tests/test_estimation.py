@@ -589,6 +589,39 @@ def test_an_object_without_a_segmentation_class_is_found_from_a_hint_and_vouched
     assert not init(rgb, depth, K, ["tomato_soup_can"], hints={"tomato_soup_can": elsewhere})[0].accepted
 
 
+def _on_table(model, xy, yaw):
+    """T_world_obj of ``model`` standing on the table z = 0 (its model z up), at ``xy`` turned by ``yaw``."""
+    R = axis_angle(np.array([0.0, 0.0, 1.0]), yaw)
+    z = -float((model.vertices @ R.T)[:, 2].min())
+    return _pose(R, [xy[0], xy[1], z])
+
+
+def test_an_object_without_a_segmentation_class_is_found_from_depth_among_segmented_ones(renderer, objects, perception):
+    """A table with the box (segmented) and the can (no class, no hint, colour made useless): the can's pixels come from depth alone."""
+    from selfpose.data.synthetic import table_model
+    from selfpose.estimation.evaluation import GateSettings
+    from selfpose.geometry import invert, look_at
+
+    partial = replace(perception, classes=["cracker_box"])
+    box, can = objects["cracker_box"][0], objects["tomato_soup_can"][0]
+    T_cam_world = invert(look_at(np.array([0.0, -0.32, 0.42]), np.array([0.0, 0.0, 0.04]), up=(0.0, 0.0, 1.0)))
+    T_box, T_can = T_cam_world @ _on_table(box, (0.07, 0.02), 0.4), T_cam_world @ _on_table(can, (-0.07, -0.01), 1.1)
+    table = table_model("table", np.full((8, 8, 3), 120, np.uint8))
+    rgb, depth, (m_box, m_can, _) = _frame(renderer, [(box, T_box), (can, T_can), (table, T_cam_world)])
+    init = _initializer(partial, renderer, gate=GateSettings(min_similarity=1.01))
+    init.detector = _stub(partial, {"cracker_box": m_box}, depth)
+    _, masks = init.segment(rgb, depth, ["cracker_box", "tomato_soup_can"], K=K)  # the table's plane fitted to the depth
+    found = masks["tomato_soup_can"][1]
+    assert found is not None and (found & m_can).sum() / (found | m_can).sum() > 0.8
+    placed = {"cracker_box": ObjectPose("cracker_box", T_box, Verdict(True, 0.9, 0.001, 500))}  # as a tracker's verified object
+    (r,) = init(rgb, depth, K, ["tomato_soup_can"], fixed=placed)
+    assert r.method == "global" and r.accepted and r.verdict.reason.startswith("vouched"), r.verdict.reason
+    assert add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T_can[:3, :3], T_can[:3, 3], can.vertices) < 0.01
+    # without depth objects the can has no pixels of its own: its global search covers the whole frame and nothing vouches for it
+    init.settings = replace(init.settings, depth_objects=False)
+    assert init.segment(rgb, depth, ["cracker_box", "tomato_soup_can"], K=K)[1]["tomato_soup_can"][1] is None
+
+
 def test_a_pose_that_sinks_into_the_table_fails_and_one_standing_on_it_passes(renderer, objects, perception):
     """The can's right pose, with the table's plane put 3 cm above its lowest point (a pose that would sink 3 cm), then below it."""
     from selfpose.estimation.evaluation import support_depth

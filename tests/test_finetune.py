@@ -206,3 +206,30 @@ def test_posecnn_heads_follow_their_sets_trained_on_synthetic_then_fine_tuned_be
     assert again.rotation_head == child.rotation_head and again.segmentation == child.segmentation
     with pytest.raises(Exception, match="belongs to the tiny profile"):
         set_rotation_head(child, replace(profile, name="other"), models, progress=False, renderer=renderer)
+
+
+def test_an_added_object_joins_a_set_by_auto_encoder_only_and_its_networks_estimate_it(root, models, parents, renderer, tmp_path, monkeypatch, cache):
+    """`objects add`'s library call: the newest set again, with the new object unsegmented; loaded, the set knows it; fine-tuned, it stays so."""
+    from selfpose.perception.models import PerceptionModels
+    from selfpose.train.perception import add_object, load_set, resolve_set
+
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    seg, aes = parents
+    parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
+    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+    catalog = Catalog(cache)
+    mug = catalog.get("mug")
+
+    added = add_object(parent, mug, profile, progress=False, renderer=renderer)
+
+    assert added.name == "tiny-synthetic+mug" and added.parent == "tiny-synthetic" and added.data["kind"] == "added"
+    assert added.segmented == list(NAMES) and added.unsegmented == ["mug"] and added.segmentation == parent.segmentation
+    assert resolve_set(profile, None, catalog).name == added.name  # the newest: estimate and collect take it by default
+    p = load_set(added, catalog, renderer=renderer)
+    assert p.classes == list(NAMES) and p.objects == [*NAMES, "mug"] and p.label("mug") == PerceptionModels.UNSEGMENTED
+    assert p.codebooks["mug"].codes.shape[0] == p.codebooks["foam_brick"].codes.shape[0]  # on the set's grid
+    assert add_object(added, mug, profile, progress=False, renderer=renderer).name == added.name  # imported again: the same set, made again
+    with pytest.raises(ValueError, match="already segments"):
+        add_object(parent, models["foam_brick"], profile, progress=False, renderer=renderer)
+    child = finetune_perception(added, profile, {**models, "mug": mug}, dataset_scenes(root), "tiny-r1", progress=False, renderer=renderer)
+    assert child.unsegmented == ["mug"] and child.segmented == list(NAMES) and child.parent == added.name

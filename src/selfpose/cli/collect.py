@@ -9,14 +9,14 @@ from typing import Annotated
 import typer
 
 from selfpose.cli.common import CacheOption, UserError
-from selfpose.cli.models import ModelsOption, resolve_models
+from selfpose.cli.models import ModelsOption, resolve_models, set_objects
 from selfpose.cli.train import ProfileOption
 
 
 def collect(
     out: Annotated[Path, typer.Option("--out", help="Dataset folder (BOP format; created, or resumed where a run stopped).")],
     scenes: Annotated[int, typer.Option("--scenes", min=1, help="Scenes to collect in all (a resumed run counts the scenes already done).")] = 10,
-    objects: Annotated[list[str] | None, typer.Option("--objects", help="Objects to collect (repeatable; default: all the profile's networks know).")] = None,
+    objects: Annotated[list[str] | None, typer.Option("--objects", help="Objects to collect (repeatable; default: all the model set's networks know).")] = None,
     profile: ProfileOption = "quick",
     interaction: Annotated[str, typer.Option("--interaction", help="How the robot changes a scene: alternate (grasp, push, ...), grasp, push or none.")] = "alternate",
     single: Annotated[int | None, typer.Option("--single", min=0, help="Scenes of one object each at the start (the curriculum; default: one per object).")] = None,
@@ -43,9 +43,11 @@ def collect(
     from selfpose.world.factory import make_world
 
     prof = _profile(profile)
-    names = _known_names(objects, prof) if objects else list(prof.objects)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
+    catalog = Catalog(cache)
+    known = set_objects(prof, models, catalog, cache)
+    names = _known_names(objects, known) if objects else list(known[1])
     try:
         settings = CollectSettings(
             scenes=scenes,
@@ -60,7 +62,6 @@ def collect(
         raise UserError(str(e)) from e
     if address and not workers:
         raise UserError("--address needs --workers (how many cells to run on the cluster)")
-    catalog = Catalog(cache)
     if workers:
         summary = _collect_parallel(prof, models, catalog, cache, settings, out, names, WorldConfig(seed=seed), workers, address)
     else:

@@ -15,7 +15,7 @@ from typing import Annotated
 import typer
 
 from selfpose.cli.common import CacheOption, UserError
-from selfpose.cli.models import ModelsOption, resolve_models
+from selfpose.cli.models import ModelsOption, resolve_models, set_objects
 from selfpose.cli.train import ProfileOption
 
 DEFAULT_WORLD_OBJECTS = 5
@@ -53,15 +53,16 @@ def estimate(
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
     catalog = Catalog(cache)
+    known = set_objects(prof, models, catalog, cache)
     if source == "world":
-        put_out, distractors = _world_objects(prof, catalog, objects, name, seed)
+        put_out, distractors = _world_objects(prof, catalog, objects, name, seed, known)
         with _renderer() as renderer:
             perception = _load_perception(prof, catalog, cache, renderer, models)
             head = _load_rotation_head(method, prof, perception, catalog, cache, renderer, models)
             _estimate_in_world(out, prof.name, perception, catalog, put_out, distractors, seed, settings, evaluate, renderer, cache, head=head)
         return
 
-    names = _known_names(object_names, prof)
+    names = _known_names(object_names, known)
     rgb, depth, K, info = _read_source(frame, bop, image)
     with _renderer() as renderer:
         perception = _load_perception(prof, catalog, cache, renderer, models)
@@ -135,30 +136,32 @@ def _method_settings(method: str, refine: bool, particles: int | None, rgbd: boo
     return PoseCNNSettings(refinement=refine)
 
 
-def _known_names(names: list[str], prof) -> list[str]:
-    """``names`` checked against what the profile's networks know (each once)."""
-    unknown = [n for n in names if n not in prof.objects]
+def _known_names(names: list[str], known: tuple[str, list[str]]) -> list[str]:
+    """``names`` checked against what the model set ``known`` (its name, its objects; :func:`set_objects`) knows, each once."""
+    set_name, objects = known
+    unknown = [n for n in names if n not in objects]
     if unknown:
-        raise UserError(f"unknown object {unknown[0]!r}: the {prof.name} profile's networks know {', '.join(prof.objects)}")
+        raise UserError(f"unknown object {unknown[0]!r}: the networks of {set_name} know {', '.join(objects)} "
+                        f"(a catalog object joins them with `selfpose objects add`)")
     if len(set(names)) != len(names):
         raise UserError(f"each object can be named once, got {', '.join(names)}")
     return list(names)
 
 
-def _world_objects(prof, catalog, count: int | None, names: list[str] | None, seed: int) -> tuple[list[str], list[str]]:
+def _world_objects(prof, catalog, count: int | None, names: list[str] | None, seed: int, known: tuple[str, list[str]]) -> tuple[list[str], list[str]]:
     """(objects to put out, those of them the networks do not know): --name, or --objects, the profile's first."""
     import numpy as np
 
     if names:
-        return _known_names(names, prof), []
+        return _known_names(names, known), []
     count = DEFAULT_WORLD_OBJECTS if count is None else count
-    known = list(prof.objects)[:count]
-    others = [n for n in catalog.names() if n not in prof.objects]
-    extra = count - len(known)
+    first = list(prof.objects)[:count]
+    others = [n for n in catalog.names() if n not in known[1]]
+    extra = count - len(first)
     if extra > len(others):
-        raise UserError(f"--objects {count} is more than the catalog's {len(prof.objects) + len(others)} objects")
+        raise UserError(f"--objects {count} is more than the catalog's {len(first) + len(others)} objects the networks do not know and the profile's")
     distractors = [others[i] for i in np.random.default_rng(seed).choice(len(others), size=extra, replace=False)] if extra > 0 else []
-    return known + distractors, distractors
+    return first + distractors, distractors
 
 
 def _read_source(frame: Path | None, bop: Path | None, image: int | None):
@@ -231,7 +234,7 @@ def _estimate_in_world(out, profile_name, perception, catalog, put_out, distract
         view = default_view(w.workspace.centre)
         w.robot.move_camera_look_at(view.eye, view.target, view.up)
         f = w.camera.capture()
-        names = [n for n in w.workspace.names() if n in perception.classes]
+        names = [n for n in w.workspace.names() if n in perception.objects]
         if distractors:
             typer.echo(f"distractors (unknown to the networks): {', '.join(distractors)}")
         score = (lambda results: world_pose_errors(w, f, results, perception.models)) if evaluate else None

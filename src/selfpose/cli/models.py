@@ -70,3 +70,18 @@ def resolve_models(prof, models: str | None, catalog, cache, renderer):
         return load_set(model_set, catalog, cache_dir=cache, renderer=renderer, progress=True)
     except CheckpointError as e:
         raise UserError(f"{e} (model set {model_set.name})") from e
+
+
+def set_objects(prof, models: str | None, catalog, cache) -> tuple[str, list[str]]:
+    """(name, objects) of ``--models`` (or the profile's newest set), read from the registry without loading a network; one-line errors."""
+    from selfpose.cli.common import UserError
+    from selfpose.train.perception import resolve_set
+    from selfpose.train.registry import RegistryError
+
+    try:
+        model_set = resolve_set(prof, models, catalog, cache)
+    except RegistryError as e:
+        raise UserError(str(e)) from e
+    if model_set.profile != prof.name:
+        raise UserError(f"model set {model_set.name!r} belongs to the {model_set.profile} profile, not {prof.name}")
+    return model_set.name, model_set.objects

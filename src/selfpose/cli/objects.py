@@ -80,8 +80,9 @@ def add(
     """Import a real object model into the catalog, and train what the new object needs.
 
     Per object, the system needs an auto-encoder and a codebook (trained and built
-    here unless --no-train). The segmentation network is shared by a set of objects:
-    include the new one with `selfpose train segmentation --object NAME ...`.
+    here unless --no-train); the profile's newest model set is registered again with
+    the new object known by its auto-encoder only, so that estimation, collection and
+    grasping take it at once. `selfpose learn NAME` then teaches the segmentation its class.
     """
     from selfpose.objects.catalog import Catalog
     from selfpose.objects.importer import import_model
@@ -97,21 +98,46 @@ def add(
     size = " × ".join(f"{s * 1000:.0f}" for s in m.extents)
     typer.echo(f"added {m.name}: {len(m.faces)} triangles, {size} mm, {m.mass:.3f} kg, symmetry {m.symmetry.value} → {entry}")
     if train:
+        _add_to_networks(m, profile, cache)
+
+
+def _add_to_networks(model, profile: str, cache) -> None:
+    """Train the new object's auto-encoder and codebook and register the profile's newest set with it (auto-encoder only)."""
+    import time
+
+    from selfpose.objects.catalog import Catalog
+    from selfpose.train.perception import add_object, resolve_set
+    from selfpose.train.profiles import get_profile
+    from selfpose.train.registry import RegistryError
+
+    try:
+        prof = get_profile(profile)
+    except ValueError as e:
+        raise UserError(str(e)) from e
+    try:
+        parent = resolve_set(prof, None, Catalog(cache), cache)
+    except RegistryError:
+        parent = None
+    if parent is None:
         from selfpose.perception.codebook import cached_codebook
         from selfpose.perception.models import load_autoencoder
         from selfpose.perception.rotation_grid import RotationGrid
         from selfpose.train.autoencoder import train_autoencoder
-        from selfpose.train.profiles import get_profile
 
-        try:
-            prof = get_profile(profile)
-        except ValueError as e:
-            raise UserError(str(e)) from e
-        ckpt = train_autoencoder(m, prof.autoencoder, seed=prof.seed, cache_dir=cache)
+        ckpt = train_autoencoder(model, prof.autoencoder, seed=prof.seed, cache_dir=cache)
         net, _ = load_autoencoder(ckpt)
-        book = cached_codebook(m, net, RotationGrid(prof.codebook.step_deg), prof.autoencoder.render_depth, cache_dir=cache, progress=True)
-        typer.echo(f"trained its auto-encoder ({ckpt}) and built its codebook ({book.codes.shape[0]} rotations)")
-        typer.echo(f"to segment it, train a segmentation network that includes it: selfpose train segmentation --object {m.name} --object ...")
+        cached_codebook(model, net, RotationGrid(prof.codebook.step_deg), prof.autoencoder.render_depth, cache_dir=cache, progress=True)
+        typer.echo(f"trained its auto-encoder ({ckpt}) and built its codebook; the {prof.name} profile has no trained networks yet to add it to "
+                   f"(`selfpose train perception --profile {prof.name} --object {model.name} ...` trains them with it)")
+        return
+    t0 = time.perf_counter()
+    try:
+        entry = add_object(parent, model, prof, cache_dir=cache)
+    except ValueError as e:
+        raise UserError(str(e)) from e
+    typer.echo(f"trained its auto-encoder and built its codebook ({time.perf_counter() - t0:.0f} s); registered model set {entry.name} "
+               f"({len(entry.segmented)} objects segmented, {', '.join(entry.unsegmented)} by auto-encoder only)")
+    typer.echo(f"estimate, collect and grasp take {model.name} now (found from depth); to teach the segmentation its look: selfpose learn {model.name}")
 
 
 @app.command("remove")

@@ -281,6 +281,7 @@ class Collector:
         self._ablation: BopWriter | None = None
         self._scene_start = 0.0
         self._centre = np.asarray(workspace.centre, dtype=np.float64)  # where this scene's views look
+        self._views: list[ReachableView] | None = None  # the sweep's way points, planned by the first scene collect_scene runs
 
     def run(self, out: str | os.PathLike, objects: Sequence[str] | None = None, progress: bool = True,
             per_frame_out: str | os.PathLike | None = None) -> CollectSummary:
@@ -344,7 +345,7 @@ class Collector:
         """
         from tqdm import tqdm
 
-        if getattr(self, "_views", None) is None:
+        if self._views is None:
             self._views = self._plan_views()
         self._ablation = per_frame
         bar = tqdm(disable=True)

@@ -34,11 +34,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from selfpose.estimation.depth_objects import above_plane, fit_plane, unexplained_masks
 from selfpose.estimation.evaluation import GateSettings, Verdict
 from selfpose.estimation.pose import STAGES, ObjectPose
-from selfpose.geometry import backproject
 
-__all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "check_request"]
+__all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "above_plane", "check_request"]
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, with_depth
 from selfpose.estimation.refine import RefineSettings
 from selfpose.estimation.verifier import PoseVerifier
@@ -58,6 +58,7 @@ class InitSettings:
     min_class_pixels: int = 40  # fewer pixels of an object's class: treat it as not segmented
     depth_when_colour_fails: bool = True  # after an attempt that failed on colour alone, the next ones run the RGB-D filter
     shape_attempts: int = 2  # attempts, at most, for an object whose best pose so far passed the shape check only
+    depth_objects: bool = True  # an object with no segmentation class: its pixels from depth (what stands on the table, unexplained)
 
 
 class PoseInitializer:
@@ -159,7 +160,8 @@ class PoseInitializer:
             return list(results.values())
 
         t0 = time.perf_counter()
-        seg, masks = self.segment(rgb, depth, names, hints)
+        others = [n for n in (fixed or {}) if n not in names]  # their pixels are explained: no blob of an unsegmented object
+        seg, masks = self.segment(rgb, depth, [*names, *others], hints, K=K, support=support)
         t_seg = (time.perf_counter() - t0) / len(names)
         for r in results.values():
             r.times["segmentation"] = t_seg
@@ -206,16 +208,32 @@ class PoseInitializer:
                 r.T_cam_obj, r.verdict, r.T_filter, r.filter_score, r.method = T, verdict, T_filter, score, method
         return [results[n] for n in names]
 
-    def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
+    def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None,
+                K: np.ndarray | None = None, support: np.ndarray | None = None) -> tuple[FrameSegmentation, dict]:
         """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None).
 
         Where the segmentation finds nothing of an object, its hint (if any) is its mask.
+        An object the segmentation has no class for and no hint covers gets, where ``K``
+        is given, a blob of what stands on the table that no segmented object on it
+        explains (:mod:`selfpose.estimation.depth_objects`; the table is ``support`` or
+        the plane fitted to the frame's depth).
         """
         seg = self.detector(rgb, depth)
         masks = {n: self._object_mask(seg, n) for n in names}
         for n, hint in (hints or {}).items():
             if n in masks and masks[n][1] is None and hint is not None and hint.sum() >= self.settings.min_class_pixels:
                 masks[n] = (None, np.asarray(hint, dtype=bool))
+        p = self.perception
+        lacking = [n for n in names if masks[n][1] is None and p.label(n) == p.UNSEGMENTED]
+        if lacking and K is not None and self.settings.depth_objects:
+            plane = support if support is not None else fit_plane(depth, K)
+            if plane is not None:
+                present = [p.label(n) for n in names if p.label(n) != p.UNSEGMENTED]
+                explained = np.isin(seg.labels, present)
+                found = unexplained_masks(lacking, above_plane(depth, K, plane), explained, {n: p.models[n].diameter for n in lacking},
+                                          min_pixels=self.settings.min_class_pixels)
+                for n, mask in found.items():
+                    masks[n] = (None, mask)
         return seg, masks
 
     def _object_mask(self, seg: FrameSegmentation, name: str):
@@ -261,12 +279,6 @@ def _better_attempt(new: Verdict, old: Verdict) -> bool:
     if new.rank != old.rank:
         return new.rank > old.rank
     return new.rank == 0 or new.depth_error_m < old.depth_error_m
-
-
-def above_plane(depth: np.ndarray, K: np.ndarray, plane: np.ndarray, clearance_m: float = 0.005) -> np.ndarray:
-    """(H, W) bool: pixels whose measured point lies more than ``clearance_m`` above ``plane`` (4,) (n, d in the camera's frame): what stands on the table."""
-    p = backproject(depth, K)
-    return (depth > 0) & (p @ plane[:3] + plane[3] > clearance_m)
 
 
 def check_request(perception: PerceptionModels, rgb, depth, K, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:

@@ -211,7 +211,7 @@ class PoseTracker:
         out.times["motion"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        masks = init.segment(rgb, depth, names, hints)[1] if (s.filter_step or s.verify) else dict.fromkeys(names, (None, None))
+        masks = init.segment(rgb, depth, names, hints, K=K, support=support)[1] if (s.filter_step or s.verify) else dict.fromkeys(names, (None, None))
         out.times["segmentation"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -250,7 +250,7 @@ class PoseTracker:
         support = table_plane(T_base_cam, table_z_m) if table_z_m is not None else None
 
         t0 = time.perf_counter()
-        masks = init.segment(rgb, depth, names, hints)[1]
+        masks = init.segment(rgb, depth, names, hints, K=K, support=support)[1]
         out.times["segmentation"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()

@@ -62,7 +62,7 @@ def reverify(initializer: PoseInitializer, rgb: np.ndarray, depth: np.ndarray, K
     names = list(poses)
     if not names:
         return {}
-    _, masks = initializer.segment(rgb, depth, names)
+    _, masks = initializer.segment(rgb, depth, names, K=K)
     results = {n: ObjectPose(n, np.asarray(T, dtype=np.float64), Verdict.failed("not evaluated"), method="re-evaluation") for n, T in poses.items()}
     initializer.verifier.verify(names, results, rgb, depth, K, masks)
     return results

@@ -416,7 +416,7 @@ def grasping_trials(perception, catalog, settings: GraspingSettings = GraspingSe
         progress: called with every finished trial.
     """
     s = settings
-    pool = list(s.objects or (perception.classes if perception is not None else catalog.names()))
+    pool = list(s.objects or (perception.objects if perception is not None else catalog.names()))
     models = {n: catalog.get(n) for n in pool}
     into_bin = bin_of(s.world.bin, s.drop_clearance_m)
     hulls = {n: m.hull_vertices() for n, m in models.items()}

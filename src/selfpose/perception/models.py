@@ -60,8 +60,17 @@ class PerceptionModels:
             return self.classes.index(name) + 1
         if name in self.autoencoders and name in self.codebooks and name in self.models:
             return self.UNSEGMENTED  # found by global initialization only
-        known = [*self.classes, *(n for n in self.autoencoders if n not in self.classes)]
-        raise ValueError(f"unknown object {name!r}: these networks know {', '.join(known)}")
+        raise ValueError(f"unknown object {name!r}: these networks know {', '.join(self.objects)}")
+
+    @property
+    def objects(self) -> list[str]:
+        """Every object these networks can estimate: the segmented classes first, then those known by auto-encoder only."""
+        return [*self.classes, *self.unsegmented]
+
+    @property
+    def unsegmented(self) -> list[str]:
+        """Objects with an auto-encoder and codebook but no segmentation class (found from depth; see PoseInitializer)."""
+        return [n for n in self.autoencoders if n not in self.classes and n in self.codebooks and n in self.models]
 
     def with_objects(self, models: dict[str, ObjectModel], autoencoders: dict[str, Autoencoder], codebooks: dict[str, Codebook]) -> PerceptionModels:
         """These networks plus objects the segmentation was not trained on (auto-encoder and codebook each)."""
@@ -113,6 +122,8 @@ def load_models(
     ``models`` maps object names to their catalog models; each checkpoint must
     have been trained on exactly that model (its content hash), else
     CheckpointError. ``expect_*`` are optional metadata a caller requires.
+    Objects in ``autoencoders`` the segmentation has no class for are loaded too:
+    these networks know them by auto-encoder only (:attr:`PerceptionModels.unsegmented`).
     """
     seg, seg_meta = load_segmentation(segmentation, expect_meta=expect_segmentation)
     classes = list(seg_meta.get("classes", []))
@@ -122,6 +133,10 @@ def load_models(
     missing = [n for n in classes if n not in autoencoders or n not in models]
     if missing:
         raise CheckpointError(f"no auto-encoder or model given for {', '.join(missing)} (segmentation {segmentation})")
+    unsegmented = [n for n in autoencoders if n not in classes]  # known by auto-encoder only: found from depth, not by class
+    missing = [n for n in unsegmented if n not in models]
+    if missing:
+        raise CheckpointError(f"no object model given for {', '.join(missing)} (auto-encoders {', '.join(str(autoencoders[n]) for n in missing)})")
     try:
         syn = seg_meta["training"]["synthetic"]
         image_size = (int(syn["width"]), int(syn["height"]))
@@ -130,7 +145,7 @@ def load_models(
     grid = RotationGrid(codebook_step_deg)
     aes, books, provenance = {}, {}, {"segmentation": seg_meta["provenance"]}
     depths, masked = set(), set()
-    for name in classes:
+    for name in [*classes, *unsegmented]:
         model, path = models[name], autoencoders[name]
         net, meta = load_autoencoder(path, expect_meta=(expect_autoencoders or {}).get(name))
         if meta.get("model_hash") != model.content_hash:
@@ -143,7 +158,7 @@ def load_models(
         raise CheckpointError("the auto-encoders were trained with different render depths or RoI masking; use one set")
     return PerceptionModels(
         classes=classes,
-        models={n: models[n] for n in classes},
+        models={n: models[n] for n in [*classes, *unsegmented]},
         segmentation=seg,
         autoencoders=aes,
         codebooks=books,

@@ -255,7 +255,7 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
     images = len(image_refs(scenes))
     entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
-        codebook_step_deg=parent.codebook_step_deg, parent=parent.name,
+        codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.autoencoders if n not in classes],
         data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
         settings={"finetune": asdict(settings), "seed": seed},
         steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},

@@ -136,3 +136,39 @@ def load_set(model_set: ModelSet, catalog: Catalog, *, cache_dir=None, progress:
 def with_objects(profile: Profile, objects: list[str] | None) -> Profile:
     """The profile restricted to (or extended with) ``objects`` when given."""
     return replace(profile, objects=tuple(objects)) if objects else profile
+
+
+def added_set_name(parent: ModelSet, name: str) -> str:
+    """The name of ``parent`` with object ``name`` added: ``<parent>+<name>``."""
+    return f"{parent.name}+{name}"
+
+
+def add_object(parent: ModelSet, model: ObjectModel, profile: Profile, *, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
+    """Register ``parent`` plus ``model`` known by its auto-encoder only (trained here, or reused from the cache), its codebook built.
+
+    The new set is the profile's newest, so estimation, collection and grasping take
+    the object at once: with no segmentation class for it, the initializer finds it
+    from depth (what stands on the table that no known class explains) and a global
+    initialization over its codebook. ``selfpose learn`` then teaches the segmentation its class.
+    ValueError where the segmentation has a class for ``model`` (retrain or fine-tune that set instead).
+    """
+    from selfpose.perception.codebook import cached_codebook
+    from selfpose.perception.models import load_autoencoder
+    from selfpose.perception.rotation_grid import RotationGrid
+
+    if parent.data.get("kind") == "added" and parent.data.get("object") == model.name and parent.parent:
+        parent = get_set(parent.parent, cache_dir)  # the object imported again: its set is made again from the same parent
+    if model.name in parent.segmented:
+        raise ValueError(f"model set {parent.name} already segments {model.name}; a changed model needs its networks trained again")
+    ckpt = train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    net, _ = load_autoencoder(ckpt)
+    cached_codebook(model, net, RotationGrid(parent.codebook_step_deg), profile.autoencoder.render_depth, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    entry = ModelSet(
+        name=added_set_name(parent, model.name), profile=parent.profile, segmentation=parent.segmentation,
+        autoencoders={**parent.autoencoders, model.name: str(ckpt)}, codebook_step_deg=parent.codebook_step_deg,
+        parent=parent.name, rotation_head=parent.rotation_head, unsegmented=[*(n for n in parent.unsegmented if n != model.name), model.name],
+        data={"kind": "added", "object": model.name, "model_hash": model.content_hash},
+        settings={"autoencoder": asdict(profile.autoencoder)},
+        steps={**parent.steps, f"autoencoder {model.name}": profile.autoencoder.steps},
+    )
+    return register(entry, cache_dir)

@@ -2,7 +2,8 @@
 
 A *model set* is what the pipeline runs with: one segmentation checkpoint and
 one auto-encoder checkpoint per object (their codebooks follow from the
-weights), and, where PoseCNN's baseline was trained for it, a rotation head
+weights; an object added to the catalog after the segmentation network was
+trained has an auto-encoder and no class, and is listed in ``unsegmented``), and, where PoseCNN's baseline was trained for it, a rotation head
 that reads that segmentation network's features. Every set trained or fine-tuned is recorded as one JSON file,
 ``<cache>/registry/<name>.json``, with its parent set, the data it learned from
 (synthetic scenes of a seed, or collected scenes and their content hash), its
@@ -45,6 +46,7 @@ class ModelSet:
     codebook_step_deg: float
     parent: str | None = None
     rotation_head: str | None = None  # PoseCNN's head beside this segmentation network (the baseline; optional)
+    unsegmented: list[str] = field(default_factory=list)  # objects it knows by auto-encoder only (no segmentation class: found from depth)
     data: dict[str, Any] = field(default_factory=dict)  # {"kind": "synthetic", "seed"} or {"kind": "collected", "scenes", "hash", "images"}
     settings: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)
@@ -52,7 +54,13 @@ class ModelSet:
 
     @property
     def objects(self) -> list[str]:
+        """Every object the set can estimate."""
         return list(self.autoencoders)
+
+    @property
+    def segmented(self) -> list[str]:
+        """The objects its segmentation network has a class for."""
+        return [n for n in self.autoencoders if n not in self.unsegmented]
 
 
 def registry_dir(cache_dir=None) -> Path:
