@@ -56,6 +56,18 @@ def test_clutter_puts_out_the_objects_with_the_fewest_labels():
         Curriculum(clutter_choice="most")
 
 
+def test_a_focused_curriculum_puts_its_object_in_every_scene():
+    """`selfpose learn`: the new object alone first, then in every clutter setup beside the known ones with the fewest labels."""
+    objs = ["a", "b", "c", "new"]
+    c = Curriculum(single_object_scenes=2, clutter_objects=3, interactions_per_setup=1, focus="new")
+    assert [c.plan(objs, i, seed=0) for i in range(2)] == [(["new"], True), (["new"], True)]
+    assert c.plan(objs, 2, seed=0, labels={"a": 9, "b": 1, "c": 4, "new": 0}) == (["b", "c", "new"], True)
+    assert all("new" in c.plan(objs, i, seed=s)[0] and len(c.plan(objs, i, seed=s)[0]) == 3 for i in range(2, 8) for s in range(3))
+    assert Curriculum(single_object_scenes=0, clutter_objects=1, focus="new").plan(objs, 0, 0)[0] == ["new"]
+    with pytest.raises(ValueError, match="focus"):
+        Curriculum(focus="other").plan(objs, 0, 0)
+
+
 def test_a_run_saves_every_verified_frame_with_its_labels(world, tmp_path):
     seen = []
     collector = oracle_collector(world, settings(2), on_frame=lambda f, tracked, saved: seen.append((f, saved)))

@@ -233,3 +233,55 @@ def test_an_added_object_joins_a_set_by_auto_encoder_only_and_its_networks_estim
         add_object(parent, models["foam_brick"], profile, progress=False, renderer=renderer)
     child = finetune_perception(added, profile, {**models, "mug": mug}, dataset_scenes(root), "tiny-r1", progress=False, renderer=renderer)
     assert child.unsegmented == ["mug"] and child.segmented == list(NAMES) and child.parent == added.name
+
+
+def test_learning_an_added_object_gives_the_segmentation_its_class_from_the_parents_weights(root, models, renderer, tmp_path, monkeypatch):
+    """`selfpose learn`'s training: the box known by auto-encoder only gets a class; the brick's weights start where they were; lineage recorded."""
+    from selfpose.perception.models import PerceptionModels
+    from selfpose.train.finetune import learn_object
+    from selfpose.train.perception import load_set
+
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "nets"
+    seg = train_segmentation([models["foam_brick"]], SEG, out_dir=folder / "seg", progress=False, renderer=renderer)  # the brick only
+    aes = {n: str(train_autoencoder(models[n], AE, out_dir=folder / n, progress=False, renderer=renderer)) for n in NAMES}
+    parent = register(ModelSet(name="tiny-synthetic+cracker_box", profile="tiny", segmentation=str(seg), autoencoders=aes, codebook_step_deg=30.0,
+                               unsegmented=["cracker_box"], data={"kind": "added", "object": "cracker_box"}))
+    profile = Profile(name="tiny", objects=("foam_brick",), segmentation=SEG, autoencoder=AE, finetune=FT)
+    scenes = dataset_scenes(root)
+
+    learned = learn_object(parent, profile, models, scenes, "tiny-learned", "cracker_box", progress=False, renderer=renderer)
+
+    assert learned.parent == parent.name and learned.unsegmented == [] and learned.segmented == list(NAMES)
+    assert learned.data["kind"] == "learned" and learned.data["object"] == "cracker_box" and learned.data["real_rois"] == {"cracker_box": 4}
+    assert learned.autoencoders["foam_brick"] == aes["foam_brick"] and learned.autoencoders["cracker_box"] != aes["cracker_box"]
+    net, meta = load_segmentation(learned.segmentation)
+    assert meta["classes"] == list(NAMES) and meta["added_classes"] == ["cracker_box"] and net.cfg.num_classes == 2
+    p = load_set(learned, Catalog(), renderer=renderer)
+    assert p.classes == list(NAMES) and p.label("cracker_box") == 2 and p.unsegmented == [] and PerceptionModels.UNSEGMENTED not in (p.label(n) for n in NAMES)
+    # the new class is learned from the collected labels: the box's pixels of the real images are called the box more often than before
+    data = CollectedScenes(scenes, list(NAMES), (TINY_SCENES.width, TINY_SCENES.height))
+    batch = batch_tensors([data.sample(i) for i in range(len(data))], use_depth=True)
+    with torch.no_grad():
+        called = net(batch["rgb"])["logits"].argmax(1)
+    box = batch["labels"] == 2
+    share = float((called[box] == 2).float().mean())
+    assert share > 0.3, f"{share:.2f} of the box's pixels called the box"
+    with pytest.raises(ValueError, match="auto-encoder only"):
+        learn_object(learned, profile, models, scenes, "again", "cracker_box", progress=False, renderer=renderer)
+
+
+def test_a_class_added_to_the_head_leaves_the_other_outputs_as_they_were():
+    from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, with_added_classes
+
+    torch.manual_seed(0)
+    net = SegmentationNet(SegmentationNetConfig(num_classes=2, width=4, stages=2, use_depth=True)).eval()
+    wider = with_added_classes(net, 1).eval()
+    x = torch.rand(1, 4, 32, 48)
+    with torch.no_grad():
+        a, b = net(x), wider(x)
+    assert wider.cfg.num_classes == 3 and b["logits"].shape[1] == 4
+    assert torch.allclose(a["logits"], b["logits"][:, :3]) and torch.allclose(a["direction"], b["direction"]) and torch.allclose(a["depth"], b["depth"])
+    assert (b["logits"][:, 3] < b["logits"][:, 1:3].max(1).values).all()  # nothing is called the new class before it is taught
+    with pytest.raises(ValueError):
+        with_added_classes(net, 0)

@@ -33,7 +33,9 @@ def list_models(
     for col in ("name", "profile", "created", "parent", "data", "steps"):
         table.add_column(col)
     for s in sets:
-        if s.data.get("kind") == "collected":
+        if s.data.get("kind") == "added":
+            data = f"{s.data.get('object', '?')} added (auto-encoder only)"
+        elif s.data.get("kind") == "collected":
             data = f"{s.data.get('images', '?')} collected images ({len(s.data.get('scenes', []))} scenes, {str(s.data.get('hash', ''))[:8]})"
         else:
             data = f"synthetic, seed {s.data.get('seed', '?')}"

@@ -89,6 +89,7 @@ class Curriculum:
     clutter_objects: int | None = 3  # None: all; 3 by measurement (docs/collection.md: all five saved 2 of 28 frames in 312 s)
     interactions_per_setup: int = 3
     clutter_choice: str = "fewest_labels"
+    focus: str | None = None  # an object every scene holds: the single-object scenes are all of it, each clutter setup holds it (selfpose learn)
 
     def __post_init__(self) -> None:
         if self.clutter_choice not in ("fewest_labels", "random"):
@@ -100,20 +101,25 @@ class Curriculum:
         ``labels``: the labels per object collected so far (``"fewest_labels"`` draws at random without them).
         """
         objects = list(objects)
+        if self.focus is not None and self.focus not in objects:
+            raise ValueError(f"the curriculum's focus {self.focus!r} is not among the objects {objects}")
         singles = len(objects) if self.single_object_scenes is None else self.single_object_scenes
         if index < singles:
-            return [objects[index % len(objects)]], True
+            return [self.focus or objects[index % len(objects)]], True
         k = index - singles
         per_setup = self.interactions_per_setup + 1
         count = min(len(objects), self.clutter_objects or len(objects))
         rng = np.random.default_rng((seed, k // per_setup))
-        if count >= len(objects):
-            names = objects
+        pool = [n for n in objects if n != self.focus]
+        count -= self.focus is not None  # the focus takes one place
+        if count >= len(pool):
+            names = pool
         elif self.clutter_choice == "fewest_labels" and labels is not None:
-            tie = rng.permutation(len(objects))
-            names = sorted(objects, key=lambda n: (labels.get(n, 0), tie[objects.index(n)]))[:count]
+            tie = rng.permutation(len(pool))
+            names = sorted(pool, key=lambda n: (labels.get(n, 0), tie[pool.index(n)]))[:count]
         else:
-            names = rng.choice(objects, size=count, replace=False).tolist()
+            names = rng.choice(pool, size=count, replace=False).tolist() if count > 0 else []
+        names = [*names, *([self.focus] if self.focus is not None else [])]
         return sorted(names, key=objects.index), k % per_setup == 0
 
 

@@ -117,6 +117,32 @@ class SegmentationNet(nn.Module):
         return out
 
 
+@torch.no_grad()
+def with_added_classes(net: SegmentationNet, extra: int, bias_offset: float = -1.0) -> SegmentationNet:
+    """A copy of ``net`` whose class head has ``extra`` more classes (labels after its own), every other weight the same.
+
+    A new class's row of the 1 × 1 head starts as the mean of the objects' rows
+    with its bias lowered by ``bias_offset`` (so nothing is called the new class
+    before fine-tuning teaches it), plus a little noise to tell the rows apart:
+    the object learned after the others (``selfpose learn``) starts as what the
+    network calls "some object", and fine-tuning only has to tell it apart.
+    """
+    if extra < 1:
+        raise ValueError(f"extra must be at least 1, got {extra}")
+    cfg = SegmentationNetConfig(**{**net.cfg.to_meta(), "num_classes": net.cfg.num_classes + extra})
+    wider = SegmentationNet(cfg)
+    state = {k: v for k, v in net.state_dict().items() if not k.startswith("head_cls.")}
+    wider.load_state_dict(state, strict=False)
+    old = net.cfg.num_classes + 1
+    w, b = net.head_cls.weight, net.head_cls.bias
+    gen = torch.Generator().manual_seed(old)
+    wider.head_cls.weight[:old] = w
+    wider.head_cls.bias[:old] = b
+    wider.head_cls.weight[old:] = w[1:].mean(0, keepdim=True) + 0.01 * w.abs().mean() * torch.randn((extra, *w.shape[1:]), generator=gen)
+    wider.head_cls.bias[old:] = b[1:].mean() + bias_offset
+    return wider
+
+
 def segmentation_loss(
     out: dict[str, torch.Tensor],
     labels: torch.Tensor,

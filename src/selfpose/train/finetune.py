@@ -39,7 +39,7 @@ from selfpose.perception.checkpoint import load_checkpoint, load_state
 from selfpose.perception.codebook import weights_hash
 from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND
 from selfpose.perception.roi import RoiCamera, roi_rotation, roi_tensor
-from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss
+from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss, with_added_classes
 from selfpose.train.loop import run_training
 from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
@@ -93,15 +93,26 @@ def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, se
 
 def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], *,
                           seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None) -> Path:
-    """Fine-tune the segmentation checkpoint ``parent`` on collected ``scenes`` mixed with synthetic ones; returns the new checkpoint."""
+    """Fine-tune the segmentation checkpoint ``parent`` on collected ``scenes`` mixed with synthetic ones; returns the new checkpoint.
+
+    ``models`` are the parent's classes, in order, or those followed by new ones: the
+    network then gets a class for each (:func:`with_added_classes`, every other weight
+    the parent's) and learns them from the scenes' labels and synthetic images of them.
+    """
     ckpt = load_checkpoint(parent, SEGMENTATION_KIND)
     net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
     load_state(net, ckpt, parent)
-    if ckpt.meta.get("classes") != [m.name for m in models]:
-        raise ValueError(f"{parent} segments {ckpt.meta.get('classes')}, not {[m.name for m in models]}")
+    names, classes = [m.name for m in models], list(ckpt.meta.get("classes", []))
+    if names[: len(classes)] != classes:
+        raise ValueError(f"{parent} segments {classes}; the classes to fine-tune, {names}, must begin with them")
     parent_hash = weights_hash(net)
+    parent_meta = ckpt.meta
+    if len(names) > len(classes):
+        net = with_added_classes(net, len(names) - len(classes))
+        parent_meta = {**ckpt.meta, "classes": names, "model_hashes": [m.content_hash for m in models], "net": net.cfg.to_meta(),
+                       "added_classes": names[len(classes):]}
     own = {k: v for k, v in asdict(settings).items() if not k.startswith("autoencoder")}
-    meta = _finetune_meta(ckpt.meta, parent_hash, scenes, own, seed)
+    meta = _finetune_meta(parent_meta, parent_hash, scenes, own, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{SEGMENTATION_KIND}-finetuned", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
     precision = resolve(cfg.precision)
@@ -265,3 +276,33 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
 
         entry = set_rotation_head(entry, profile, models, cache_dir=cache_dir, progress=progress, renderer=renderer)
     return entry
+
+
+def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, new: str, *,
+                 settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
+    """``selfpose learn``'s training: ``parent``'s segmentation fine-tuned with a class added for ``new``, ``new``'s auto-encoder on its real RoIs.
+
+    ``new`` is one of ``parent``'s objects known by auto-encoder only; the other
+    auto-encoders stay the parent's (each object has its own network: learning one
+    cannot change another's). Registered as ``name`` with ``parent`` as its parent.
+    """
+    if new not in parent.unsegmented:
+        raise ValueError(f"model set {parent.name} has no object {new!r} known by auto-encoder only (its unsegmented: {', '.join(parent.unsegmented) or 'none'})")
+    if not scenes:
+        raise ValueError("no collected scenes to learn from")
+    settings = settings or profile.finetune
+    seed = profile.seed if seed is None else seed
+    classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
+    seg = finetune_segmentation(Path(parent.segmentation), [models[n] for n in [*classes, new]], profile.segmentation, settings, scenes,
+                                seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    ae, pairs = finetune_autoencoder(Path(parent.autoencoders[new]), models[new], profile.autoencoder, settings, scenes, seed=seed,
+                                     cache_dir=cache_dir, progress=progress, renderer=renderer)
+    images = len(image_refs(scenes))
+    entry = register(ModelSet(
+        name=name, profile=parent.profile, segmentation=str(seg), autoencoders={**parent.autoencoders, new: str(ae)},
+        codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.unsegmented if n != new],
+        data={"kind": "learned", "object": new, "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": {new: pairs}},
+        settings={"finetune": asdict(settings), "seed": seed},
+        steps={**parent.steps, "segmentation": settings.segmentation_steps, f"autoencoder {new}": settings.autoencoder_steps if pairs else 0},
+    ), cache_dir)
+    return entry  # no PoseCNN head: the baseline's head reads a segmentation network of the parent's classes
