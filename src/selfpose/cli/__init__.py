@@ -14,6 +14,7 @@ from selfpose.cli.common import run_guarded
 from selfpose.cli.dataset import app as dataset_app
 from selfpose.cli.estimate import estimate
 from selfpose.cli.grasps import app as grasps_app
+from selfpose.cli.learn import learn
 from selfpose.cli.models import app as models_app
 from selfpose.cli.objects import app as objects_app
 from selfpose.cli.report import report
@@ -38,6 +39,7 @@ app.add_typer(grasps_app, name="grasps")
 app.add_typer(models_app, name="models")
 app.command()(estimate)
 app.command()(collect)
+app.command()(learn)
 app.command()(run)
 app.command()(loop)
 app.command()(experiment)

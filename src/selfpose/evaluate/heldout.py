@@ -43,10 +43,11 @@ class HeldoutSettings:
 
 
 def make_heldout(root: str | Path, objects: Sequence[str], catalog, settings: HeldoutSettings = HeldoutSettings(), *,
-                 cache_dir=None, renderer=None, progress: Callable[[str], None] | None = None, world_config=None) -> Path:
+                 cache_dir=None, renderer=None, progress: Callable[[str], None] | None = None, world_config=None, always: str | None = None) -> Path:
     """Write the held-out set to ``root`` (once: a finished set is reused); returns ``root``.
 
     ``world_config``: the cell's :class:`~selfpose.world.config.WorldConfig` (its seed is replaced by the held-out seed).
+    ``always``: one of ``objects`` that every scene holds (the object ``selfpose learn`` teaches), the others drawn beside it.
     """
     from dataclasses import replace
 
@@ -64,7 +65,12 @@ def make_heldout(root: str | Path, objects: Sequence[str], catalog, settings: He
         start = len(writer.completed_scenes())
         for k in range(start, settings.scenes):
             rng = np.random.default_rng((settings.seed, k))
-            names = sorted(rng.choice(objects, size=min(settings.objects_per_scene, len(objects)), replace=False).tolist(), key=objects.index)
+            if always is None:
+                names = rng.choice(objects, size=min(settings.objects_per_scene, len(objects)), replace=False).tolist()
+            else:
+                others = [n for n in objects if n != always]
+                names = [always, *rng.choice(others, size=min(settings.objects_per_scene - 1, len(others)), replace=False).tolist()]
+            names = sorted(names, key=objects.index)
             world.workspace.clear()  # present() adds to what stands on the table
             world.workspace.present(names=names, seed=settings.seed + k)
             sweep = DEFAULT_POLICY.sweep(world.workspace.centre)
@@ -107,19 +113,25 @@ def truth_labels(scene: Path, image_id: int, labels: list[dict], names: dict[int
     return out
 
 
-def score_segmentation(perception, root: str | Path) -> SegmentationScore:
-    """Per-pixel F1 of ``perception``'s segmentation on every held-out image (at the images' resolution)."""
+def score_segmentation(perception, root: str | Path, classes: Sequence[str] | None = None) -> SegmentationScore:
+    """Per-pixel F1 of ``perception``'s segmentation on every held-out image (at the images' resolution).
+
+    ``classes`` (default: the network's own) are the objects scored, in the score's order: an
+    object the network has no class for scores F1 0 where it appears (``selfpose learn``'s before).
+    """
     from selfpose.perception.detector import ObjectDetector
 
     detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
     names = object_names(root)
-    score = SegmentationScore(list(perception.classes))
+    classes = list(perception.classes if classes is None else classes)
+    to_scored = np.array([0, *[classes.index(n) + 1 if n in classes else 0 for n in perception.classes]], np.int64)  # network label → scored label
+    score = SegmentationScore(classes)
     for scene in dataset_scenes(root):
         gt = read_scene_gt(scene)
         for image_id in sorted(gt):
             rgb, depth, _ = read_image(scene, image_id)
-            pred = detector(rgb, depth).labels
-            score.add(pred, truth_labels(scene, image_id, gt[image_id], names, perception.classes, depth.shape))
+            pred = to_scored[detector(rgb, depth).labels]
+            score.add(pred, truth_labels(scene, image_id, gt[image_id], names, classes, depth.shape))
     return score
 
 
@@ -176,7 +188,7 @@ def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_
     with estimator if estimator is not None else PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
         for i, (scene, image_id) in enumerate(images):
             labels = read_scene_gt(scene)[image_id]
-            truth = {names[lab["obj_id"]]: lab["T_cam_obj"] for lab in labels if names.get(lab["obj_id"]) in perception.classes}
+            truth = {names[lab["obj_id"]]: lab["T_cam_obj"] for lab in labels if names.get(lab["obj_id"]) in perception.objects}
             rgb, depth, K = read_image(scene, image_id)
             t0 = time.perf_counter()
             results = init(rgb, depth, K, list(truth))
