@@ -125,11 +125,40 @@ def test_texture_that_does_not_load(tmp_path):
         import_model(obj)
 
 
-def test_texture_that_is_missing(tmp_path):
+def test_a_texture_that_is_absent_imports_the_shape_with_a_one_line_warning(tmp_path):
+    """8 of 10 real YCB scans a user tried name a texture that is not there: the geometry comes in, a plain albedo for its look."""
     obj = write_textured_obj(tmp_path / "gone")
     (obj.parent / "tex.png").unlink()
-    with pytest.raises(ImportProblem, match="does not exist"):
-        import_model(obj)
+    result = import_model(obj)
+    m = result.model
+    assert [w for w in result.warnings if "tex.png, which does not exist" in w and "selfpose learn" in w]
+    assert m.catalog.texture is None and m.catalog.vertex_colors is not None and m.physical.texture is None
+    np.testing.assert_allclose(np.sort(m.extents), np.sort([0.1, 0.06, 0.04]), atol=1e-6)
+    (obj.parent / "box.mtl").unlink()  # the material file gone too
+    assert import_model(obj).model.catalog.vertex_colors is not None
+
+
+def test_untextured_import_learns_from_a_plain_look_while_the_world_shows_the_texture(tmp_path, renderer):
+    from selfpose.geometry import intrinsics, make_transform
+    from selfpose.rotations import rot_x
+
+    obj = write_textured_obj(tmp_path / "scan")
+    result = import_model(obj, untextured=True)
+    m = result.model
+    assert any("imported untextured" in w for w in result.warnings) and any("untextured" in n for n in m.notes)
+    assert m.catalog.texture is None and (m.catalog.vertex_colors == 160).all()  # MTL's default white says nothing: neutral grey
+    assert m.physical.texture is not None and m.uv is not None  # the world shows the object as it is
+    K, T = intrinsics(200, 200, 79.5, 59.5), make_transform(rot_x(0.5), [0, 0, 0.4])
+    plain = renderer.render(K, (160, 120), [(m, T)], material="catalog")
+    real = renderer.render(K, (160, 120), [(m, T)], material="physical")
+    on = plain.mask > 0
+    assert on.sum() > 500 and (plain.mask == real.mask).all()
+    assert real.rgb[on].std(0).mean() > 3 * plain.rgb[on].std(0).mean()  # the checker texture against flat shading
+    bad = write_textured_obj(tmp_path / "bad")
+    (bad.parent / "tex.png").write_bytes(b"not an image")
+    with pytest.raises(ImportProblem, match="--untextured"):
+        import_model(bad)
+    assert import_model(bad, untextured=True).model.catalog.texture is None
 
 
 def test_plainly_wrong_units_suggest_a_scale(tmp_path):

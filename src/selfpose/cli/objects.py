@@ -73,6 +73,7 @@ def add(
     symmetry: Annotated[str | None, typer.Option("--symmetry", help="none, axial or discrete.")] = None,
     mass: Annotated[float | None, typer.Option("--mass", help="Mass in kg (default: estimated from volume).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an object of the same name.")] = False,
+    untextured: Annotated[bool, typer.Option("--untextured", help="Import the geometry alone (vertex colours or a plain albedo); an absent texture does this with a warning.")] = False,
     train: Annotated[bool, typer.Option("--train/--no-train", help="Also train its auto-encoder and build its codebook.")] = True,
     profile: Annotated[str, typer.Option("--profile", help="Training profile for --train: quick or paper.")] = "quick",
     cache: CacheOption = None,
@@ -90,7 +91,7 @@ def add(
 
     if symmetry is not None and symmetry not in {v.value for v in Symmetry}:
         raise UserError(f"--symmetry must be one of none, axial, discrete; got {symmetry!r}")
-    result = import_model(path, name, obj_id=obj_id, scale=scale, symmetry=symmetry, mass=mass)
+    result = import_model(path, name, obj_id=obj_id, scale=scale, symmetry=symmetry, mass=mass, untextured=untextured)
     for warning in result.warnings:
         typer.echo(f"warning: {warning}", err=True)
     entry = Catalog(cache).add(result.model, overwrite=overwrite)

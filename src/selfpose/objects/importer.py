@@ -102,18 +102,24 @@ def _bop_source(models_dir: Path, obj_id: int | None) -> _Source:
     return _Source(mesh, 0.001, symmetry, "bop")  # BOP models are in millimetres
 
 
-def _check_textures_referenced(mesh_path: Path) -> None:
-    """Fail early on textures a file names that are missing or do not decode (trimesh would skip them silently)."""
+def _missing_textures(mesh_path: Path, untextured: bool = False) -> list[str]:
+    """The material and texture files a mesh file names that do not exist (trimesh would skip them silently), one line each.
+
+    A texture that exists but does not decode raises ImportProblem (a damaged file is
+    not an absent one), unless ``untextured``: then no texture is read at all.
+    """
     from PIL import Image
 
     referenced: list[Path] = []
+    missing: list[str] = []
     suffix = mesh_path.suffix.lower()
     if suffix == ".obj":
         for line in mesh_path.read_text(errors="replace").splitlines():
             if line.startswith("mtllib"):
                 mtl = mesh_path.parent / line.split(maxsplit=1)[1].strip()
                 if not mtl.is_file():
-                    raise ImportProblem(f"{mesh_path.name} names material file {mtl.name}, which does not exist")
+                    missing.append(f"material file {mtl.name}")
+                    continue
                 for mline in mtl.read_text(errors="replace").splitlines():
                     parts = mline.strip().split()
                     if parts and parts[0].lower() in ("map_kd", "map_ka") and len(parts) > 1:
@@ -127,12 +133,30 @@ def _check_textures_referenced(mesh_path: Path) -> None:
                 referenced.append(mesh_path.parent / parts[2])
     for tex in referenced:
         if not tex.is_file():
-            raise ImportProblem(f"{mesh_path.name} names texture {tex.name}, which does not exist")
+            missing.append(f"texture {tex.name}")
+            continue
+        if untextured:
+            continue
         try:
             with Image.open(tex) as im:
                 im.load()
         except Exception as e:  # PIL raises many types for bad images
-            raise ImportProblem(f"texture {tex} does not load as an image ({type(e).__name__})") from e
+            raise ImportProblem(f"texture {tex} does not load as an image ({type(e).__name__}); pass --untextured to import the shape alone") from e
+    return missing
+
+
+def _plain_appearance(mesh, warnings: list[str], name: str) -> Material:
+    """The look of a mesh imported without its texture: its vertex colours where the file has them, else its material's flat colour, else grey."""
+    visual = mesh.visual
+    if visual.kind in ("vertex", "face"):
+        return _appearance(mesh, name, warnings)[1]
+    rgb = np.full(3, 160.0)
+    main = getattr(getattr(visual, "material", None), "main_color", None)
+    if main is not None and len(main) >= 3:
+        flat = np.asarray(main[:3], dtype=np.float64)
+        if flat.min() <= 245:  # exporters' default white (Kd 1 1 1) says nothing of the look: keep the neutral grey
+            rgb = flat
+    return Material(vertex_colors=np.tile(np.clip(rgb, 0, 255).astype(np.uint8), (len(mesh.vertices), 1)))
 
 
 def _load_trimesh(mesh_path: Path):
@@ -209,8 +233,17 @@ def import_model(
     scale: float | None = None,
     symmetry: Symmetry | str | None = None,
     mass: float | None = None,
+    untextured: bool = False,
 ) -> ImportResult:
     """Read a model from ``path`` into an :class:`ObjectModel` (nothing is written anywhere).
+
+    A texture the file names that is absent (8 of 10 YCB scans a user tried) is no
+    error: the object is imported untextured, with a one-line warning. Untextured
+    (``untextured``, or the texture absent), the catalog look the networks learn from
+    is the file's vertex colours, else a plain albedo: the auto-encoder learns shading
+    and silhouette, and ``selfpose learn`` teaches the networks its real look from the
+    robot's labels. Where the texture exists, the physical look (what the simulated
+    world shows) keeps it, as the real object would.
 
     Args:
         path: a mesh file, a YCB object or ``google_16k`` folder, or a BOP ``models/`` folder.
@@ -220,6 +253,7 @@ def import_model(
             1 for OBJ/PLY/GLB and YCB, 0.001 for BOP).
         symmetry: symmetry class; defaults to what ``models_info.json`` records, else none.
         mass: kilograms; defaults to volume × 600 kg/m³ (a note says it is estimated).
+        untextured: import the geometry alone, whatever texture the file has (see above).
 
     Raises:
         ImportProblem: the input cannot become a usable model (one-line reason).
@@ -240,11 +274,20 @@ def import_model(
     if mass is not None and not (np.isfinite(mass) and mass > 0):
         raise ImportProblem(f"--mass must be a positive number of kilograms, got {mass}")
 
-    _check_textures_referenced(source.mesh_path)
+    missing = _missing_textures(source.mesh_path, untextured)
     mesh = _load_trimesh(source.mesh_path)
     warnings: list[str] = []
     notes: list[str] = []
-    uv, material = _appearance(mesh, name, warnings)
+    uv, physical = _appearance(mesh, name, [] if untextured or missing else warnings)
+    material = physical
+    if missing or untextured:
+        material = _plain_appearance(mesh, [], name)
+        plain = "its vertex colours" if mesh.visual.kind in ("vertex", "face") else "a plain albedo"
+        why = f"{source.mesh_path.name} names {', '.join(missing)}, which does not exist" if missing else "imported untextured"
+        warnings.append(f"{name}: {why}; the networks learn its shape and shading ({plain}); `selfpose learn {name}` teaches them its real look")
+        notes.append(f"untextured: catalog look {plain}" + ("; the world shows the file's texture" if physical.texture is not None else ""))
+        if physical.texture is None:
+            physical, uv = material, None
 
     factor = source.scale if scale is None else float(scale)
     vertices = np.asarray(mesh.vertices, dtype=np.float64) * factor
@@ -285,7 +328,7 @@ def import_model(
         normals=normals,
         uv=uv,
         catalog=material,
-        physical=material,
+        physical=physical,
         symmetry=sym,
         mass=float(mass),
         size=extents,
