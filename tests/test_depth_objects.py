@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from selfpose.estimation.depth_objects import above_plane, fit_plane, unexplained_masks
 from selfpose.geometry import backproject, intrinsics
@@ -48,3 +49,64 @@ def test_unexplained_blobs_go_to_the_largest_objects_and_explained_pixels_are_le
     assert masks["big"][130, 120] and masks["big"].sum() > 2800
     assert masks["small"][40, 210] and not masks["small"][130, 120]
     assert unexplained_masks([], above, explained, {}) == {}
+
+
+@pytest.mark.trains_networks
+def test_a_holed_untextured_scan_is_estimated_in_the_world_from_depth_alone(tmp_path, renderer):
+    """A non-watertight mesh with no texture, imported, its auto-encoder briefly trained; the segmentation knows another object only.
+
+    The world puts it on the table; the standard view's frame; the initializer finds it from depth (the table's plane fitted,
+    nothing segmented explains it), searches its pose globally over its codebook, and the gate's depth vouch accepts it.
+    """
+    import trimesh
+
+    from selfpose.collect.waypoints import default_view
+    from selfpose.estimation.initialization import InitSettings, PoseInitializer
+    from selfpose.estimation.rbpf import FilterSettings
+    from selfpose.evaluate.pose_error import add_s
+    from selfpose.objects.catalog import Catalog
+    from selfpose.objects.importer import import_model
+    from selfpose.perception.autoencoder import AutoencoderConfig
+    from selfpose.perception.codebook import build_codebook
+    from selfpose.perception.models import PerceptionModels, load_autoencoder
+    from selfpose.perception.rotation_grid import RotationGrid
+    from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig
+    from selfpose.train.autoencoder import train_autoencoder
+    from selfpose.train.profiles import AutoencoderTraining
+    from selfpose.world.config import WorldConfig, noiseless
+    from selfpose.world.factory import make_world
+
+    box = trimesh.creation.box(extents=(0.09, 0.05, 0.13)).subdivide().subdivide()
+    rng = np.random.default_rng(3)
+    bottom = box.triangles_center[:, 2] < -0.064
+    keep = ~bottom & (rng.random(len(box.faces)) > 0.04)  # a scan: no bottom, a few holes
+    scan = trimesh.Trimesh(box.vertices, box.faces[keep], process=False)
+    scan.export(tmp_path / "scan.ply")
+    result = import_model(tmp_path / "scan.ply", name="holed_scan", untextured=True)
+    assert any("not watertight" in w for w in result.warnings)
+    cache = tmp_path / "cache"
+    catalog = Catalog(cache)
+    catalog.add(result.model)
+    model = catalog.get("holed_scan")
+
+    cfg = AutoencoderTraining(steps=400, batch_size=16, lr=3e-3, net=AutoencoderConfig(roi_size=32, code_dim=64, width=16), render_depth=0.5,
+                              checkpoint_every=1000, precision="fp32")
+    net, _ = load_autoencoder(train_autoencoder(model, cfg, out_dir=tmp_path / "ae", progress=False, renderer=renderer))
+    book = build_codebook(model, net, RotationGrid(15.0), 0.5, renderer=renderer)
+    other = SegmentationNet(SegmentationNetConfig(num_classes=1, width=4, stages=2, use_depth=True))  # it segments the brick only
+    perception = PerceptionModels(classes=["foam_brick"], models={"holed_scan": model}, segmentation=other, autoencoders={"holed_scan": net},
+                                  codebooks={"holed_scan": book}, image_size=(160, 120), render_depth=0.5)
+    assert perception.unsegmented == ["holed_scan"]
+    with make_world(noiseless(WorldConfig(seed=5)).with_resolution(320, 240), catalog, cache) as w:
+        w.workspace.present(names=["holed_scan"], seed=5)
+        view = default_view(w.workspace.centre)
+        w.robot.move_camera_look_at(view.eye, view.target, view.up)
+        frame = w.camera.capture()
+        truth = w.oracle.truth(frame)
+        T_true = truth.T_cam_obj[next(i for i, n in truth.names.items() if n == "holed_scan")]
+    settings = InitSettings(filter=FilterSettings(particles=150, steps=3, seed=1))
+    with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache) as init:
+        (r,) = init(frame.rgb, frame.depth, frame.K, ["holed_scan"])
+    error = add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T_true[:3, :3], T_true[:3, 3], model.vertices)
+    assert r.method == "global" and r.accepted, r.verdict.reason
+    assert error < 0.02, f"ADD-S {error * 1000:.1f} mm"

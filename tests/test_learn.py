@@ -79,7 +79,7 @@ def test_learn_refuses_an_object_the_set_segments_or_does_not_know(tmp_path):
     with pytest.raises(ValueError, match="does not know it"):
         LearnJob(tmp_path / "c", SimulatedLearn.harness(), "mug", PROFILE, parent="tiny-synthetic", cache_dir=cache, say=lambda _: None)
     (cache / "mug.pt").unlink()
-    with pytest.raises(ValueError, match="mug.pt, which does not exist"):
+    with pytest.raises(ValueError, match=r"mug\.pt, which does not exist"):
         LearnJob(tmp_path / "d", SimulatedLearn.harness(), "mug", PROFILE, cache_dir=cache, parent="tiny-synthetic+mug", say=lambda _: None)
     assert not any((tmp_path / d).exists() for d in "abcd")  # nothing written
     with pytest.raises(ValueError, match="at least one scene"):
