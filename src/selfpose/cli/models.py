@@ -75,7 +75,11 @@ def resolve_models(prof, models: str | None, catalog, cache, renderer):
 
 
 def set_objects(prof, models: str | None, catalog, cache) -> tuple[str, list[str]]:
-    """(name, objects) of ``--models`` (or the profile's newest set), read from the registry without loading a network; one-line errors."""
+    """(what knows them, objects) of ``--models`` (or the profile's newest set), read from the registry without loading a network.
+
+    With no ``--models`` and no networks of the profile yet, the profile's objects (loading
+    the networks then says how to train them); a ``--models`` set that does not exist is a one-line error.
+    """
     from selfpose.cli.common import UserError
     from selfpose.train.perception import resolve_set
     from selfpose.train.registry import RegistryError
@@ -83,6 +87,8 @@ def set_objects(prof, models: str | None, catalog, cache) -> tuple[str, list[str
     try:
         model_set = resolve_set(prof, models, catalog, cache)
     except RegistryError as e:
+        if models is None:
+            return f"the {prof.name} profile", list(prof.objects)
         raise UserError(str(e)) from e
     if model_set.profile != prof.name:
         raise UserError(f"model set {model_set.name!r} belongs to the {model_set.profile} profile, not {prof.name}")
