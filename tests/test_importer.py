@@ -217,3 +217,29 @@ def test_glb_with_a_base_colour_texture_imports(tmp_path):
     m = import_model(path).model
     assert m.catalog.texture is not None and m.catalog.texture.shape[:2] == (64, 64)
     np.testing.assert_allclose(np.sort(m.extents), np.sort([0.1, 0.06, 0.04]), atol=1e-6)
+
+
+def test_cli_add_registers_the_newest_set_again_with_the_object(tmp_path, monkeypatch):
+    """`objects add` with its training: the new object joins the profile's newest set (the training itself replaced by a recorder)."""
+    from typer.testing import CliRunner
+
+    import selfpose.train.perception as perception
+    from selfpose.cli import app
+    from selfpose.train.registry import ModelSet
+
+    parent = ModelSet("quick-r1", "quick", "/s.pt", {"mug": "/m.pt"}, 10.0)
+    calls = []
+
+    def add(p, model, profile, cache_dir=None, **_):
+        calls.append((p.name, model.name, profile.name))
+        return ModelSet("quick-r1+my_box", "quick", "/s.pt", {"mug": "/m.pt", model.name: "/b.pt"}, 10.0, parent="quick-r1", unsegmented=[model.name])
+
+    monkeypatch.setattr(perception, "resolve_set", lambda *a, **k: parent)
+    monkeypatch.setattr(perception, "add_object", add)
+    obj = write_textured_obj(tmp_path / "box")
+    (obj.parent / "tex.png").unlink()  # a scan without its texture
+    result = CliRunner().invoke(app, ["objects", "add", str(obj), "--name", "my_box", "--cache", str(tmp_path / "cache")])
+    assert result.exit_code == 0, result.output
+    assert calls == [("quick-r1", "my_box", "quick")]
+    assert "registered model set quick-r1+my_box" in result.output and "selfpose learn my_box" in result.output
+    assert "tex.png, which does not exist" in result.output  # the warning, one line
