@@ -617,6 +617,8 @@ def test_an_object_without_a_segmentation_class_is_found_from_depth_among_segmen
     (r,) = init(rgb, depth, K, ["tomato_soup_can"], fixed=placed)
     assert r.method == "global" and r.accepted and r.verdict.reason.startswith("vouched"), r.verdict.reason
     assert add_s(r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], T_can[:3, :3], T_can[:3, 3], can.vertices) < 0.01
+    (named,) = init(rgb, depth, K, ["tomato_soup_can"], also_present=["cracker_box"])  # the box only named, not estimated
+    assert named.accepted and add_s(named.T_cam_obj[:3, :3], named.T_cam_obj[:3, 3], T_can[:3, :3], T_can[:3, 3], can.vertices) < 0.01
     # without depth objects the can has no pixels of its own: its global search covers the whole frame and nothing vouches for it
     init.settings = replace(init.settings, depth_objects=False)
     assert init.segment(rgb, depth, ["cracker_box", "tomato_soup_can"], K=K)[1]["tomato_soup_can"][1] is None

@@ -130,6 +130,7 @@ class PoseInitializer:
         settings: InitSettings | None = None,
         fixed: Mapping[str, ObjectPose] | None = None,
         support: np.ndarray | None = None,
+        also_present: Sequence[str] = (),
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
@@ -145,6 +146,8 @@ class PoseInitializer:
         estimates, so they explain occlusion, and a new pose that sits inside one of them fails.
         ``support``: the table's plane in the camera's frame, where the caller knows it
         (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
+        ``also_present``: other objects on the table, not estimated here; what the segmentation
+        finds of them explains pixels, so that no object without a class is looked for there.
         """
         rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
@@ -160,7 +163,7 @@ class PoseInitializer:
             return list(results.values())
 
         t0 = time.perf_counter()
-        others = [n for n in (fixed or {}) if n not in names]  # their pixels are explained: no blob of an unsegmented object
+        others = list(dict.fromkeys(n for n in [*(fixed or {}), *also_present] if n not in names))  # their pixels are explained
         seg, masks = self.segment(rgb, depth, [*names, *others], hints, K=K, support=support)
         t_seg = (time.perf_counter() - t0) / len(names)
         for r in results.values():
@@ -182,7 +185,7 @@ class PoseInitializer:
                 say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}" + (" (RGB-D)" * use_depth))
                 r.method = "global" if global_search else "detection"
                 try:
-                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=names,
+                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=[*names, *others],
                                                                    use_depth=use_depth, above=above)
                     r.T_filter = r.T_cam_obj
                 except ValueError as e:  # no pixel to place particles on

@@ -172,13 +172,15 @@ class PoseScores:
 
 
 def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_dir=None, limit: int | None = None,
-                progress: Callable[[int, int], None] | None = None, estimator=None) -> PoseScores:
+                progress: Callable[[int, int], None] | None = None, estimator=None, only: Sequence[str] | None = None) -> PoseScores:
     """Initialize every labelled object of every held-out image (``settings``: InitSettings) and score it against the truth.
 
     ``limit`` images are taken evenly spaced over the held-out scenes (:func:`spread`), so a short figure still sees every scene.
     ``estimator`` (a context manager called as ``(rgb, depth, K, names)``, e.g. a
     :class:`~selfpose.estimation.posecnn.PoseCNNEstimator`) replaces the particle
-    filter's loop of ``settings``; it is closed at the end.
+    filter's loop of ``settings``; it is closed at the end. ``only``: initialize and score just
+    these objects (the particle filter's loop; the others on the table are named as present, so
+    their segmented pixels are explained).
     """
     from selfpose.estimation.initialization import PoseInitializer
 
@@ -191,7 +193,10 @@ def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_
             truth = {names[lab["obj_id"]]: lab["T_cam_obj"] for lab in labels if names.get(lab["obj_id"]) in perception.objects}
             rgb, depth, K = read_image(scene, image_id)
             t0 = time.perf_counter()
-            results = init(rgb, depth, K, list(truth))
+            if only is None:
+                results = init(rgb, depth, K, list(truth))
+            else:
+                results = init(rgb, depth, K, [n for n in truth if n in only], also_present=[n for n in truth if n not in only])
             elapsed = time.perf_counter() - t0
             for r in results:
                 model = perception.models[r.name]

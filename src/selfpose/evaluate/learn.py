@@ -66,7 +66,7 @@ class SimulatedLearn:
         settings = replace(base, filter=replace(base.filter, use_depth=True), refinement=True)
         poses = {}
         for label, p in (("before", before), ("after", after)):
-            scores = score_poses(p, job.heldout_root, settings, cache_dir=job.cache_dir, limit=job.settings.pose_images)
+            scores = score_poses(p, job.heldout_root, settings, cache_dir=job.cache_dir, limit=job.settings.pose_images, only=[job.name])
             poses[label] = [asdict(r) for r in scores.records if r.name == job.name]
             job.say(f"    {label}: {job.name} F1 {seg[label].f1()[job.name]:.3f}, ADD-S AUC {scores.auc(name=job.name):.3f}; "
                     f"known objects' mean F1 {_mean(seg[label].f1(), job.known):.3f}")
