@@ -18,7 +18,7 @@ trained first, ``selfpose loop`` or ``make demo``):
 
 Objects named with ``--untextured`` are imported with ``untextured=True``: the
 networks learn from a plain albedo while the world shows the texture. Prints one
-JSON line per object and writes ``<out>/summary.json``.
+JSON line per object and keeps ``<out>/summary.json`` (the latest run of each object measured there).
 """
 
 from __future__ import annotations
@@ -126,7 +126,9 @@ def main() -> None:
                "add_s_auc": doc["add_s_auc"]}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    (args.out / "summary.json").write_text(json.dumps(rows, indent=1))
+        summary = args.out / "summary.json"  # every object measured into this folder, the latest run of each
+        earlier = [r for r in (json.loads(summary.read_text()) if summary.is_file() else []) if r["object"] != name]
+        summary.write_text(json.dumps([*earlier, row], indent=1))
 
 
 if __name__ == "__main__":
