@@ -36,6 +36,21 @@ def test_fit_plane_finds_the_table_under_what_stands_on_it():
     assert fit_plane(depth, K) is None
 
 
+def test_a_plane_known_roughly_is_fitted_to_the_table_the_frame_measures():
+    """Forward kinematics' table is tilted by the hand-eye error: 0.01 rad leaves a third of the table above a 5 mm clearance; fitted near it, none."""
+    from selfpose.rotations import rot_x
+
+    depth, truth = _table_depth([0.0, -0.6, -0.8], 0.5)
+    rough = np.append(rot_x(-0.01) @ truth[:3], truth[3])
+    assert above_plane(depth, K, rough).sum() > 0.3 * H * W  # the table itself "stands" above the rough plane
+    plane = fit_plane(depth, K, near=rough)
+    assert abs(float(plane[:3] @ truth[:3])) > 0.9999 and abs(plane[3] - truth[3]) < 0.002
+    above = above_plane(depth, K, plane)
+    assert above[105:135, 65:105].all() and above.sum() < 40 * 50 * 1.2
+    far = np.append(truth[:3], truth[3] + 0.2)  # a plane 20 cm off: no table point near it
+    assert fit_plane(depth, K, near=far) is None
+
+
 def test_unexplained_blobs_go_to_the_largest_objects_and_explained_pixels_are_left_out():
     above = np.zeros((H, W), bool)
     above[20:80, 20:80] = True  # 3,600 px: explained by a segmented object
@@ -46,8 +61,12 @@ def test_unexplained_blobs_go_to_the_largest_objects_and_explained_pixels_are_le
     explained[22:78, 22:78] = True  # the segmentation's mask, slightly smaller than the object
     masks = unexplained_masks(["small", "big", "third"], above, explained, {"small": 0.08, "big": 0.2, "third": 0.05}, min_pixels=40)
     assert set(masks) == {"big", "small"}  # two blobs left: the explained one and the noise are not given out
-    assert masks["big"][130, 120] and masks["big"].sum() > 2800
-    assert masks["small"][40, 210] and not masks["small"][130, 120]
+    assert [len(m) for m in masks.values()] == [1, 1]
+    (big,), (small,) = masks["big"], masks["small"]
+    assert big[130, 120] and big.sum() > 2800
+    assert small[40, 210] and not small[130, 120]
+    tries = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3)["small"]
+    assert len(tries) == 2 and tries[0][130, 120] and tries[1][40, 210]  # its own blob (the largest), then the other
     assert unexplained_masks([], above, explained, {}) == {}
 
 

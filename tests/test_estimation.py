@@ -323,14 +323,20 @@ def _two_object_sweep(renderer, perception):
 
 
 def _started_sweep(renderer, perception):
-    """The sweep scene, an initializer, and both objects initialized (and verified) at azimuth 0: (names, camera, frame, init, start)."""
+    """The sweep scene, an initializer, and both objects verified at azimuth 0: (names, camera, frame, init, start).
+
+    The tracks start from the true poses, refined and passed by the gate: what is tested is
+    how the tracker follows verified poses; how well the test's small networks initialize
+    differs by CPU (on an AVX-512 CPU the gate passed a can 35 mm off), and is tested apart.
+    """
     names, camera, frame = _two_object_sweep(renderer, perception)
     init = _initializer(perception, renderer)
     rgb, depth, masks, truth = frame(camera(0.0))
     init.detector = _stub(perception, masks, depth)
-    start = init(rgb, depth, K, names)
-    assert all(p.accepted for p in start), [p.verdict.reason for p in start]
-    return names, camera, frame, init, start
+    start = {n: ObjectPose(n, truth[n].copy(), Verdict.failed("not evaluated"), method="global") for n in names}
+    init.verifier.verify(names, start, rgb, depth, K, {n: (None, masks[n]) for n in names})
+    assert all(p.accepted for p in start.values()), [p.verdict.reason for p in start.values()]
+    return names, camera, frame, init, list(start.values())
 
 
 def test_the_posterior_on_the_cells_with_prior_mass_gives_the_dense_posterior_s_estimate(renderer, objects, perception):

@@ -271,6 +271,59 @@ def test_learning_an_added_object_gives_the_segmentation_its_class_from_the_pare
         learn_object(learned, profile, models, scenes, "again", "cracker_box", progress=False, renderer=renderer)
 
 
+def test_learning_replays_the_scenes_the_parent_learnt_from(root, models, renderer, tmp_path, monkeypatch):
+    """The known objects keep their real look: the fine-tuned grandparent's scenes (through the added object's set) are replayed, and recorded."""
+    from selfpose.train.finetune import learn_object
+    from selfpose.train.registry import segmentation_scenes
+
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "nets"
+    seg = train_segmentation([models["foam_brick"]], SEG, out_dir=folder / "seg", progress=False, renderer=renderer)
+    aes = {n: str(train_autoencoder(models[n], AE, out_dir=folder / n, progress=False, renderer=renderer)) for n in NAMES}
+    old, new = dataset_scenes(root)
+    gone = tmp_path / "deleted_run" / "000000"
+    register(ModelSet(name="tiny-r1", profile="tiny", segmentation=str(seg), autoencoders={"foam_brick": aes["foam_brick"]}, codebook_step_deg=30.0,
+                      data={"kind": "collected", "scenes": [str(old), str(gone)]}))
+    parent = register(ModelSet(name="tiny-r1+cracker_box", profile="tiny", segmentation=str(seg), autoencoders=aes, codebook_step_deg=30.0, parent="tiny-r1",
+                               unsegmented=["cracker_box"], data={"kind": "added", "object": "cracker_box"}))
+    assert segmentation_scenes(parent.name) == [old]  # the added set segments with its parent's network; a deleted scene is left out
+    profile = Profile(name="tiny", objects=("foam_brick",), segmentation=SEG, autoencoder=AE, finetune=replace(FT, autoencoder_steps=2))
+
+    learned = learn_object(parent, profile, models, [new], "tiny-learned", "cracker_box", progress=False, renderer=renderer)
+    assert learned.data["scenes"] == [str(new)] and learned.data["replayed"] == [str(old)] and learned.data["replay_share"] == 0.5
+    meta = load_checkpoint(learned.segmentation, "segmentation").meta
+    assert meta["finetune"]["settings"]["replay"] == scenes_hash([old])
+    assert segmentation_scenes("tiny-learned") == [old, new]  # a set learnt from it replays both
+    alone = learn_object(parent, profile, models, [new], "tiny-alone", "cracker_box", progress=False, renderer=renderer, replay_share=0.0)
+    assert alone.data["replayed"] == [] and alone.segmentation != learned.segmentation
+
+
+def test_a_replayed_batch_draws_its_share_of_real_images_from_the_old_scenes(monkeypatch):
+    import selfpose.train.finetune as ft
+
+    class Pool:
+        def __init__(self, tag, n):
+            self.tag, self.n = tag, n
+
+        def __len__(self):
+            return self.n
+
+        def sample(self, k, visibility=True):
+            return (self.tag, k)
+
+    monkeypatch.setattr(ft, "batch_tensors", lambda items, use_depth: items)
+    batches = ft.MixedSceneBatches(Pool("synthetic", 100), Pool("new", 3), batch_size=8, real_fraction=0.5, use_depth=True, seed=0,
+                                   replay=Pool("old", 50), replay_share=0.5)
+    for i in range(5):
+        tags = [t for t, _ in batches(i)]
+        assert tags.count("new") == 2 and tags.count("old") == 2 and tags.count("synthetic") == 4
+    most = ft.MixedSceneBatches(Pool("synthetic", 100), Pool("new", 3), batch_size=8, real_fraction=0.5, use_depth=True, seed=0,
+                                replay=Pool("old", 50), replay_share=0.9)
+    assert [t for t, _ in most(0)].count("new") == 1  # the new scenes keep at least one image per batch
+    plain = ft.MixedSceneBatches(Pool("synthetic", 100), Pool("new", 3), batch_size=8, real_fraction=0.5, use_depth=True, seed=0)
+    assert [t for t, _ in plain(0)].count("new") == 4
+
+
 def test_a_class_added_to_the_head_leaves_the_other_outputs_as_they_were():
     from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, with_added_classes
 

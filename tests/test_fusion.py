@@ -188,3 +188,21 @@ def test_silhouette_iou_counts_the_foreground_blobs_the_silhouette_touches():
     assert silhouette_iou(sil, fg) == pytest.approx(0.5)
     assert silhouette_iou(fg & (np.arange(40) < 20), fg) == pytest.approx(1.0)
     assert silhouette_iou(np.zeros_like(fg), fg) == 0.0
+
+
+def test_silhouettes_are_cut_as_the_foreground_is_before_they_are_compared(renderer, scene):
+    """The foreground holds what stands 1 cm above the table or more; the rendered silhouettes lose their lowest centimetre the same way."""
+    from selfpose.geometry import backproject
+
+    models, sdfs, views, true_cams = scene
+    _candidates(views, true_cams, np.random.default_rng(9), {})
+    for v, T_true in zip(views, true_cams):
+        out = renderer.render(K, SIZE, [(models[n], invert(T_true) @ TRUTH[n]) for n in NAMES])
+        height = (backproject(out.depth, K) @ T_true[:3, :3].T + T_true[:3, 3])[..., 2]
+        v.foreground = (out.mask > 0) & (height > 0.01)
+    uncut = SceneFusion(models, sdfs, renderer, table_z_m=0.0)(views, NAMES).objects
+    cut = SceneFusion(models, sdfs, renderer, table_z_m=0.0, foreground_height_m=0.01)(views, NAMES).objects
+    for n in NAMES:
+        assert cut[n].fused, cut[n].reason
+        assert np.median(cut[n].coverage) > np.median(uncut[n].coverage) + 0.01, (n, np.median(cut[n].coverage), np.median(uncut[n].coverage))
+        assert np.median(cut[n].coverage) > 0.95

@@ -19,6 +19,8 @@ def learn(
     single: Annotated[int, typer.Option("--single", min=0, help="Scenes of the object alone.")] = 2,
     clutter: Annotated[int, typer.Option("--clutter", min=0, help="Then scenes of it beside the objects the networks segment.")] = 2,
     heldout: Annotated[int, typer.Option("--heldout", min=1, help="Held-out scenes (4 views each) the report scores before and after on.")] = 6,
+    replay: Annotated[float, typer.Option("--replay", min=0.0, max=0.95,
+                                          help="Share of fine-tuning's real images from the scenes the networks learnt from before (keeps the known objects' look).")] = 0.5,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the world and of the collection.")] = 0,
     profile: ProfileOption = "quick",
     models: ModelsOption = None,
@@ -36,7 +38,8 @@ def learn(
     try:
         prof = get_profile(profile)
         base = LearnSettings()
-        settings = replace(base, single_scenes=single, clutter_scenes=clutter, heldout=replace(base.heldout, scenes=heldout), seed=seed)
+        settings = replace(base, single_scenes=single, clutter_scenes=clutter, heldout=replace(base.heldout, scenes=heldout),
+                           replay_share=replay, seed=seed)
         job = LearnJob(out, SimulatedLearn.harness(), name, prof, parent=models, settings=settings, cache_dir=cache, say=typer.echo)
     except (ValueError, RegistryError) as e:
         raise UserError(str(e)) from e

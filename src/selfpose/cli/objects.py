@@ -107,7 +107,7 @@ def _add_to_networks(model, profile: str, cache) -> None:
     import time
 
     from selfpose.objects.catalog import Catalog
-    from selfpose.train.perception import add_object, resolve_set
+    from selfpose.train.perception import add_object, object_networks, resolve_set
     from selfpose.train.profiles import get_profile
     from selfpose.train.registry import RegistryError
 
@@ -120,14 +120,7 @@ def _add_to_networks(model, profile: str, cache) -> None:
     except RegistryError:
         parent = None
     if parent is None:
-        from selfpose.perception.codebook import cached_codebook
-        from selfpose.perception.models import load_autoencoder
-        from selfpose.perception.rotation_grid import RotationGrid
-        from selfpose.train.autoencoder import train_autoencoder
-
-        ckpt = train_autoencoder(model, prof.autoencoder, seed=prof.seed, cache_dir=cache)
-        net, _ = load_autoencoder(ckpt)
-        cached_codebook(model, net, RotationGrid(prof.codebook.step_deg), prof.autoencoder.render_depth, cache_dir=cache, progress=True)
+        ckpt = object_networks(model, prof, cache_dir=cache)
         typer.echo(f"trained its auto-encoder ({ckpt}) and built its codebook; the {prof.name} profile has no trained networks yet to add it to "
                    f"(`selfpose train perception --profile {prof.name} --object {model.name} ...` trains them with it)")
         return

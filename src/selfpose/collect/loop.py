@@ -545,7 +545,8 @@ class Collector:
         if self._scene_fusion is None:
             verifier = getattr(self.initializer, "verifier", None)  # a PoseInitializer's, or none (tests' stand-ins)
             sdf = verifier.sdf if verifier is not None else (lambda name: cached_sdf(self.models[name]))
-            self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion, table_z_m=float(self.workspace.centre[2]))
+            self._scene_fusion = SceneFusion(self.models, sdf, self.renderer or writer.renderer(), self.settings.fusion, table_z_m=float(self.workspace.centre[2]),
+                                             foreground_height_m=self.settings.tabletop.min_height_m)
         return self._scene_fusion
 
     @property

@@ -5,13 +5,15 @@ an auto-encoder and a codebook but no class (:attr:`PerceptionModels.unsegmented
 Where it stands on a table its pixels are still known without a class: what
 rises above the table's plane that no segmented object on the table explains.
 :func:`unexplained_masks` cuts that region into connected blobs and gives each
-such object one, the initializer then searches its pose globally over its
+such object one (and the others, to try next), the initializer then searches its pose globally over its
 codebook within the blob, and the gate's depth vouch judges it (the colour
 check cannot: the networks never saw its look).
 
-The table's plane comes from the caller where it knows it (forward kinematics
-and the workspace, :func:`~selfpose.estimation.evaluation.table_plane`), else it
-is fitted to the frame's depth (:func:`fit_plane`: the plane most valid pixels lie on).
+The table's plane is fitted to the frame's depth (:func:`fit_plane`: the plane
+most valid pixels lie on), near the plane the caller knows where it knows one
+(forward kinematics and the workspace, :func:`~selfpose.estimation.evaluation.table_plane`):
+that one is off by the hand-eye calibration's error, millimetres across the view,
+so that half a table could rise above a 5 mm clearance.
 """
 
 from __future__ import annotations
@@ -30,16 +32,25 @@ def above_plane(depth: np.ndarray, K: np.ndarray, plane: np.ndarray, clearance_m
     return (depth > 0) & (p @ plane[:3] + plane[3] > clearance_m)
 
 
-def fit_plane(depth: np.ndarray, K: np.ndarray, *, inlier_m: float = 0.005, iterations: int = 200, samples: int = 4000, seed: int = 0) -> np.ndarray | None:
+def fit_plane(depth: np.ndarray, K: np.ndarray, *, near: np.ndarray | None = None, band_m: float = 0.03, inlier_m: float = 0.005,
+              iterations: int = 200, samples: int = 4000, seed: int = 0) -> np.ndarray | None:
     """The plane (n, d) (4,) in the camera's frame that most valid depth pixels lie on (RANSAC, then least squares), its normal towards the camera.
 
-    None where fewer than 100 pixels have depth. A tabletop frame's largest plane is the table.
+    ``near``: a plane known roughly (the table by forward kinematics, whose hand-eye
+    error tilts it by about 0.01 rad: 5 mm across the view, as much as an object's
+    clearance): only the points within ``band_m`` of it are fitted, so that the
+    table's own measured plane is found and not a large box's face.
+    None where fewer than 100 pixels have depth (near the given plane). A tabletop frame's largest plane is the table.
     """
-    valid = np.flatnonzero(depth.reshape(-1) > 0)
+    points = backproject(depth, K).reshape(-1, 3)
+    ok = depth.reshape(-1) > 0
+    if near is not None:
+        ok &= np.abs(points @ near[:3] + near[3]) < band_m
+    valid = np.flatnonzero(ok)
     if len(valid) < 100:
         return None
     rng = np.random.default_rng(seed)
-    points = backproject(depth, K).reshape(-1, 3)[rng.choice(valid, size=min(samples, len(valid)), replace=False)]
+    points = points[rng.choice(valid, size=min(samples, len(valid)), replace=False)]
     best, best_count = None, -1
     for _ in range(iterations):
         a, b, c = points[rng.choice(len(points), 3, replace=False)]
@@ -64,13 +75,15 @@ def fit_plane(depth: np.ndarray, K: np.ndarray, *, inlier_m: float = 0.005, iter
 
 
 def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.ndarray, diameters: Mapping[str, float], *,
-                      min_pixels: int = 40, margin_px: int = 2) -> dict[str, np.ndarray]:
-    """Per object of ``names`` (no segmentation class), its pixels: one connected blob of what stands on the table (``above``) that no known object explains.
+                      min_pixels: int = 40, margin_px: int = 2, alternatives: int = 1) -> dict[str, list[np.ndarray]]:
+    """Per object of ``names`` (no segmentation class), its candidate pixels: connected blobs of what stands on the table (``above``) that no known object explains.
 
-    ``explained`` (H, W) bool: pixels of the segmented objects on the table (grown by
+    ``explained`` (H, W) bool: pixels of the other objects on the table (grown by
     ``margin_px`` so that their outlines leave no strips). Blobs smaller than
     ``min_pixels`` are dropped; the largest blobs go to the largest objects (by
-    diameter), one each. An object left without a blob is left out.
+    diameter), one each, and each object's list goes on with the other blobs by size,
+    ``alternatives`` in all: what stands there may be a known object the
+    segmentation missed, so the initializer tries the next. An object left without a blob is left out.
     """
     if not names:
         return {}
@@ -79,7 +92,10 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     count, labels, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=8)
     blobs = sorted((i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_pixels), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
     ordered = sorted(names, key=lambda n: -diameters.get(n, 0.0))
-    return {n: labels == blob for n, blob in zip(ordered, blobs)}
+    out = {}
+    for n, own in zip(ordered, blobs):
+        out[n] = [labels == b for b in [own, *(b for b in blobs if b != own)][: max(1, alternatives)]]
+    return out
 
 
 def _grow(mask: np.ndarray, px: int) -> np.ndarray:

@@ -84,7 +84,7 @@ from scipy.spatial import cKDTree
 
 from selfpose.estimation.evaluation import depth_agreement
 from selfpose.estimation.refine import object_points
-from selfpose.geometry import invert
+from selfpose.geometry import backproject, invert
 from selfpose.objects.model import ObjectModel
 
 
@@ -227,14 +227,21 @@ def view_spread_deg(T_base_obj: np.ndarray, T_base_cams: Sequence[np.ndarray]) -
 class SceneFusion:
     """Fuses the buffered views of one static scene (see the module docstring); one per collector, reused across scenes."""
 
-    def __init__(self, models: Mapping[str, ObjectModel], sdfs, renderer, settings: FusionSettings = FusionSettings(), table_z_m: float | None = None):
+    def __init__(self, models: Mapping[str, ObjectModel], sdfs, renderer, settings: FusionSettings = FusionSettings(), table_z_m: float | None = None,
+                 foreground_height_m: float | None = None):
         """``models``: name → model; ``sdfs``: name → :class:`SignedDistanceField` (a mapping or a callable); ``renderer``: the system's.
 
         ``table_z_m``: the height of the table top in the base frame, where known (the
         Workspace's centre); depth points within ``table_clearance_m`` of it are the table's,
-        not an object's, and stay out of the refinement.
+        not an object's, and stay out of the refinement. ``foreground_height_m``: how high
+        above it a point must stand to be in the views' foregrounds (the collector's
+        :class:`~selfpose.collect.tabletop.TabletopSettings`); a rendered silhouette is cut
+        the same way before it is compared with them, so that a low object (a banana on its
+        side, whose lowest centimetre the camera sees) is not judged by pixels the
+        foreground leaves out by construction (at its true pose: IoU 0.67 uncut, 0.90 cut).
         """
         self.table_z_m = table_z_m
+        self.foreground_height_m = foreground_height_m
         self.models = dict(models)
         self._sdf = sdfs if callable(sdfs) else sdfs.__getitem__
         self.renderer = renderer
@@ -363,8 +370,14 @@ class SceneFusion:
                             f"{np.median(o.coverage):.2f} (median of {len(o.coverage)} views) < {s.min_coverage_iou:g}")
 
     def _coverage(self, view: SceneView, render, own_id: int, measured: bool = True) -> float:
-        """IoU of the object's rendered pixels (those with depth where ``measured``) with the foreground blobs they touch (less every other rendered object)."""
+        """IoU of the object's rendered pixels (those with depth where ``measured``) with the foreground blobs they touch (less every other rendered object).
+
+        The rendered pixels are those standing as high above the table as the foreground's (``foreground_height_m``), where that is known.
+        """
         own = render.mask == own_id
+        if self.table_z_m is not None and self.foreground_height_m is not None:
+            standing = (backproject(render.depth, view.K) @ view.T_base_cam[:3, :3].T + view.T_base_cam[:3, 3])[..., 2] > self.table_z_m + self.foreground_height_m
+            own &= standing
         return silhouette_iou(own & (view.depth > 0) if measured else own, view.foreground & ~((render.mask > 0) & ~own))
 
     def _silhouette_fits(self, view: SceneView, render, own_id: int) -> bool:

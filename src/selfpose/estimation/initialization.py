@@ -59,6 +59,7 @@ class InitSettings:
     depth_when_colour_fails: bool = True  # after an attempt that failed on colour alone, the next ones run the RGB-D filter
     shape_attempts: int = 2  # attempts, at most, for an object whose best pose so far passed the shape check only
     depth_objects: bool = True  # an object with no segmentation class: its pixels from depth (what stands on the table, unexplained)
+    blob_candidates: int = 3  # such an object's attempts go through this many blobs (its own, then the others by size)
 
 
 class PoseInitializer:
@@ -154,6 +155,17 @@ class PoseInitializer:
         results = {n: ObjectPose(n, None, Verdict.failed("not estimated")) for n in names}
         if not names:
             return []
+        models = self.perception
+        from_depth = [n for n in names if models.label(n) == models.UNSEGMENTED and not (hints and hints.get(n) is not None)]
+        if from_depth and len(from_depth) < len(names) and self.settings.depth_objects:
+            # the segmented objects first; their verified poses then explain their pixels, so that what the segmentation
+            # mistook for one of them (a banana called the mustard bottle) is left to the objects found from depth
+            first = self(rgb, depth, K, [n for n in names if n not in from_depth], progress, hints, settings, fixed, support, [*also_present, *from_depth])
+            known = {**(fixed or {}), **{r.name: r for r in first if r.accepted}}
+            rest = [r.name for r in first if not r.accepted]
+            second = self(rgb, depth, K, from_depth, progress, hints, settings, known, support, [*also_present, *rest])
+            out = {r.name: r for r in [*first, *second]}
+            return [out[n] for n in names]
         for n, p in (fixed or {}).items():
             if n not in results and p.T_cam_obj is not None and p.accepted:
                 results[n] = p
@@ -164,7 +176,8 @@ class PoseInitializer:
 
         t0 = time.perf_counter()
         others = list(dict.fromkeys(n for n in [*(fixed or {}), *also_present] if n not in names))  # their pixels are explained
-        seg, masks = self.segment(rgb, depth, [*names, *others], hints, K=K, support=support)
+        known = {n: r.T_cam_obj for n, r in (fixed or {}).items() if r.T_cam_obj is not None and r.accepted}
+        seg, masks, blobs = self._segment(rgb, depth, [*names, *others], hints, K, support, known)
         t_seg = (time.perf_counter() - t0) / len(names)
         for r in results.values():
             r.times["segmentation"] = t_seg
@@ -179,6 +192,8 @@ class PoseInitializer:
                 r = results[n]
                 t0 = time.perf_counter()
                 r.attempts += 1
+                if len(blobs.get(n, ())) > 1:  # found from depth: each attempt the next blob that could be it
+                    masks[n] = (None, blobs[n][(r.attempts - 1) % len(blobs[n])])
                 det, mask = masks[n]
                 global_search = det is None or r.attempts > 2
                 use_depth = n in colour_failed and self.settings.depth_when_colour_fails
@@ -212,15 +227,22 @@ class PoseInitializer:
         return [results[n] for n in names]
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, names: Sequence[str], hints: Mapping[str, np.ndarray] | None = None,
-                K: np.ndarray | None = None, support: np.ndarray | None = None) -> tuple[FrameSegmentation, dict]:
+                K: np.ndarray | None = None, support: np.ndarray | None = None, known: Mapping[str, np.ndarray] | None = None) -> tuple[FrameSegmentation, dict]:
         """Segmentation of a frame and, per name, (best detection or None, mask (H, W) bool or None).
 
         Where the segmentation finds nothing of an object, its hint (if any) is its mask.
         An object the segmentation has no class for and no hint covers gets, where ``K``
-        is given, a blob of what stands on the table that no segmented object on it
-        explains (:mod:`selfpose.estimation.depth_objects`; the table is ``support`` or
-        the plane fitted to the frame's depth).
+        is given, a blob of what stands on the table that no other object on it
+        explains (:mod:`selfpose.estimation.depth_objects`; the table is the plane fitted
+        to the frame's depth, near ``support`` where given). ``known``: poses (name →
+        ``T_cam_obj``) taken as right in this frame (verified, or carried by a tracker):
+        their rendered silhouettes explain their objects' pixels, not the segmentation's
+        masks of them, which may hold the new object too where it looks like one of them.
         """
+        return self._segment(rgb, depth, names, hints, K, support, known)[:2]
+
+    def _segment(self, rgb, depth, names, hints, K, support, known) -> tuple[FrameSegmentation, dict, dict[str, list[np.ndarray]]]:
+        """:meth:`segment`, and per object found from depth its candidate blobs (its own first, then the others by size)."""
         seg = self.detector(rgb, depth)
         masks = {n: self._object_mask(seg, n) for n in names}
         for n, hint in (hints or {}).items():
@@ -228,16 +250,22 @@ class PoseInitializer:
                 masks[n] = (None, np.asarray(hint, dtype=bool))
         p = self.perception
         lacking = [n for n in names if masks[n][1] is None and p.label(n) == p.UNSEGMENTED]
+        blobs: dict[str, list[np.ndarray]] = {}
         if lacking and K is not None and self.settings.depth_objects:
-            plane = support if support is not None else fit_plane(depth, K)
+            plane = fit_plane(depth, K, near=support)  # the table as this frame measures it (forward kinematics' is tilted by its hand-eye error)
+            plane = support if plane is None else plane
             if plane is not None:
-                present = [p.label(n) for n in names if p.label(n) != p.UNSEGMENTED]
+                posed = {n: T for n, T in (known or {}).items() if n not in lacking and n in p.models}
+                present = [p.label(n) for n in names if p.label(n) != p.UNSEGMENTED and n not in posed]
                 explained = np.isin(seg.labels, present)
-                found = unexplained_masks(lacking, above_plane(depth, K, plane), explained, {n: p.models[n].diameter for n in lacking},
-                                          min_pixels=self.settings.min_class_pixels)
-                for n, mask in found.items():
-                    masks[n] = (None, mask)
-        return seg, masks
+                if posed:
+                    h, w = depth.shape
+                    explained |= self.renderer.render(K, (w, h), [(p.models[n], T) for n, T in posed.items()]).mask > 0
+                blobs = unexplained_masks(lacking, above_plane(depth, K, plane), explained, {n: p.models[n].diameter for n in lacking},
+                                          min_pixels=self.settings.min_class_pixels, alternatives=self.settings.blob_candidates)
+                for n, candidates in blobs.items():
+                    masks[n] = (None, candidates[0])
+        return seg, masks, blobs
 
     def _object_mask(self, seg: FrameSegmentation, name: str):
         """(best detection or None, mask (H, W) bool or None) of ``name``'s class."""

@@ -249,15 +249,16 @@ class PoseTracker:
         names = self.names
         support = table_plane(T_base_cam, table_z_m) if table_z_m is not None else None
 
-        t0 = time.perf_counter()
-        masks = init.segment(rgb, depth, names, hints, K=K, support=support)[1]
-        out.times["segmentation"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
         carried: dict[str, ObjectPose] = {}
         for n, tr in self.tracks.items():
             if tr.carried is not None:
                 carried[n] = ObjectPose(n, invert(T_base_cam) @ tr.carried, Verdict.failed("not evaluated"), method=tr.started_by)
+
+        t0 = time.perf_counter()  # the carried poses explain their objects' pixels for those found from depth
+        masks = init.segment(rgb, depth, names, hints, K=K, support=support, known={n: c.T_cam_obj for n, c in carried.items()})[1]
+        out.times["segmentation"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
         if carried:
             init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds)
         challenge = s.challenge_every

@@ -44,11 +44,14 @@ class LearnSettings:
     frame_step_deg: float = 10.0
     heldout: HeldoutSettings = field(default_factory=lambda: HeldoutSettings(scenes=6, objects_per_scene=3, views_per_scene=4, seed=200_000))
     pose_images: int | None = 12  # held-out images the new object's pose is scored on (None: all)
+    replay_share: float = 0.5  # of fine-tuning's collected images, the share from the scenes the set learnt from (the known objects' real look; 0: none)
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.single_scenes < 0 or self.clutter_scenes < 0 or self.single_scenes + self.clutter_scenes < 1:
             raise ValueError("learn needs at least one scene to collect (single_scenes + clutter_scenes >= 1)")
+        if not 0.0 <= self.replay_share < 1.0:
+            raise ValueError(f"replay_share must be in [0, 1), got {self.replay_share}")
         if self.clutter_objects < 1:
             raise ValueError(f"clutter_objects must be at least 1, got {self.clutter_objects}")
 
@@ -178,7 +181,8 @@ class LearnJob:
         if not scenes or dataset_stats(self.data_root).instances_per_object.get(self.name, 0) == 0:
             raise ValueError(f"the robot labelled no image of {self.name} in {self.data_root}: nothing to learn its look from")
         models = {n: self.catalog.get(n) for n in self.parent.objects}
-        learn_object(self.parent, self.profile, models, scenes, self.learned_name, self.name, cache_dir=self.cache_dir, progress=self.progress)
+        learn_object(self.parent, self.profile, models, scenes, self.learned_name, self.name, cache_dir=self.cache_dir, progress=self.progress,
+                     replay_share=self.settings.replay_share)
 
 
 @dataclass(frozen=True)

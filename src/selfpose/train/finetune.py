@@ -43,7 +43,7 @@ from selfpose.perception.segmentation import SegmentationNet, SegmentationNetCon
 from selfpose.train.loop import run_training
 from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
-from selfpose.train.registry import ModelSet, register
+from selfpose.train.registry import ModelSet, register, segmentation_scenes
 from selfpose.train.segmentation import BACKGROUND_WEIGHT, batch_tensors
 from selfpose.train.store import network_dir
 
@@ -67,38 +67,58 @@ def _finetune_meta(parent_meta: dict, parent_hash: str, scenes: list[Path], sett
 # -- the segmentation network ------------------------------------------------------------------
 
 class MixedSceneBatches:
-    """Batch ``i``: ``n_real`` collected images drawn by ``(seed, i)``, the rest synthetic scenes of the stream."""
+    """Batch ``i``: ``n_real`` collected images drawn by ``(seed, i)``, the rest synthetic scenes of the stream.
 
-    def __init__(self, synthetic: SyntheticScenes, real: CollectedScenes, batch_size: int, real_fraction: float, use_depth: bool, seed: int):
-        self.synthetic, self.real = synthetic, real
+    With ``replay`` (the scenes an earlier set was fine-tuned on), ``n_replay`` of
+    the collected images come from it, the others from ``real``: a class added
+    for a new object is learnt without the known objects forgetting their real look.
+    """
+
+    def __init__(self, synthetic: SyntheticScenes, real: CollectedScenes, batch_size: int, real_fraction: float, use_depth: bool, seed: int,
+                 replay: CollectedScenes | None = None, replay_share: float = 0.5):
+        self.synthetic, self.real, self.replay = synthetic, real, replay
         self.batch_size = int(batch_size)
         self.n_real = min(self.batch_size, max(1, round(real_fraction * self.batch_size))) if real_fraction > 0 else 0
+        self.n_replay = min(self.n_real - 1, round(replay_share * self.n_real)) if replay is not None and len(replay) and self.n_real > 1 else 0
         self.use_depth = use_depth
         self.seed = int(seed)
 
     def __call__(self, i: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng((self.seed, int(i)))
-        real = [self.real.sample(int(k)) for k in rng.choice(len(self.real), self.n_real, replace=len(self.real) < self.n_real)]
+        real = [self.real.sample(int(k)) for k in _draw(rng, len(self.real), self.n_real - self.n_replay)]
+        if self.n_replay:
+            real += [self.replay.sample(int(k)) for k in _draw(rng, len(self.replay), self.n_replay)]
         n_syn = self.batch_size - self.n_real
         synthetic = [self.synthetic.sample(i * n_syn + b, visibility=False) for b in range(n_syn)]
         return batch_tensors(real + synthetic, self.use_depth)
 
 
-def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], seed: int, renderer=None) -> MixedSceneBatches:
+def _draw(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    return rng.choice(n, k, replace=n < k)
+
+
+def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], seed: int, renderer=None,
+                        replay: list[Path] | None = None, replay_share: float = 0.5) -> MixedSceneBatches:
     """The fine-tuning batches (a picklable factory for :mod:`selfpose.train.prefetch`)."""
     synthetic = SyntheticScenes(models, cfg.synthetic, seed=seed + SYNTHETIC_SEED_OFFSET, renderer=renderer)
-    real = CollectedScenes(scenes, [m.name for m in models], (cfg.synthetic.width, cfg.synthetic.height), void_margin_px=settings.void_margin_px)
-    return MixedSceneBatches(synthetic, real, cfg.batch_size, settings.real_fraction, cfg.use_depth, seed)
+    size, names = (cfg.synthetic.width, cfg.synthetic.height), [m.name for m in models]
+    real = CollectedScenes(scenes, names, size, void_margin_px=settings.void_margin_px)
+    old = CollectedScenes(replay, names, size, void_margin_px=settings.void_margin_px) if replay else None
+    return MixedSceneBatches(synthetic, real, cfg.batch_size, settings.real_fraction, cfg.use_depth, seed, replay=old, replay_share=replay_share)
 
 
 def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], *,
-                          seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None) -> Path:
+                          seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None,
+                          replay: list[Path] | None = None, replay_share: float = 0.5) -> Path:
     """Fine-tune the segmentation checkpoint ``parent`` on collected ``scenes`` mixed with synthetic ones; returns the new checkpoint.
 
     ``models`` are the parent's classes, in order, or those followed by new ones: the
     network then gets a class for each (:func:`with_added_classes`, every other weight
     the parent's) and learns them from the scenes' labels and synthetic images of them.
+    ``replay``: scenes the parent learnt from, a share ``replay_share`` of each batch's
+    collected images (:class:`MixedSceneBatches`).
     """
+    replay = list(replay or [])
     ckpt = load_checkpoint(parent, SEGMENTATION_KIND)
     net = SegmentationNet(SegmentationNetConfig(**ckpt.meta["net"]))
     load_state(net, ckpt, parent)
@@ -112,6 +132,8 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
         parent_meta = {**ckpt.meta, "classes": names, "model_hashes": [m.content_hash for m in models], "net": net.cfg.to_meta(),
                        "added_classes": names[len(classes):]}
     own = {k: v for k, v in asdict(settings).items() if not k.startswith("autoencoder")}
+    if replay:
+        own = {**own, "replay": scenes_hash(replay), "replay_share": replay_share}
     meta = _finetune_meta(parent_meta, parent_hash, scenes, own, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{SEGMENTATION_KIND}-finetuned", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -123,14 +145,17 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
         out = {k: v.float() for k, v in net(channels_last(batch["rgb"], precision)).items()}
         return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
 
+    provenance = _collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed)
+    if replay:
+        provenance["data"]["replay"] = {"scenes": [str(s) for s in replay], "hash": scenes_hash(replay), "images": len(image_refs(replay)), "share": replay_share}
     torch.manual_seed(seed)
     return run_training(
         kind=SEGMENTATION_KIND, meta=meta, ckpt_path=out_dir / "segmentation.pt", net=net, lr=settings.segmentation_lr,
         steps=settings.segmentation_steps, checkpoint_every=cfg.checkpoint_every,
-        batches=partial(mixed_scene_batches, models, cfg, settings, list(scenes), seed), loss=loss,
-        title=f"fine-tune segmentation ({len(image_refs(scenes))} real images)", progress=progress, precision=precision,
-        renderer=renderer, prefetch=cfg.prefetch,
-        provenance=_collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed),
+        batches=partial(mixed_scene_batches, models, cfg, settings, list(scenes), seed, replay=replay, replay_share=replay_share), loss=loss,
+        title=f"fine-tune segmentation ({len(image_refs(scenes))} real images" + (f", {len(image_refs(replay))} replayed)" if replay else ")"),
+        progress=progress, precision=precision,
+        renderer=renderer, prefetch=cfg.prefetch, provenance=provenance,
     )
 
 
@@ -279,12 +304,16 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
 
 
 def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, new: str, *,
-                 settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
+                 settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True, renderer=None,
+                 replay_share: float = 0.5) -> ModelSet:
     """``selfpose learn``'s training: ``parent``'s segmentation fine-tuned with a class added for ``new``, ``new``'s auto-encoder on its real RoIs.
 
     ``new`` is one of ``parent``'s objects known by auto-encoder only; the other
     auto-encoders stay the parent's (each object has its own network: learning one
-    cannot change another's). Registered as ``name`` with ``parent`` as its parent.
+    cannot change another's). The scenes the parent's segmentation was fine-tuned on
+    (:func:`~selfpose.train.registry.segmentation_scenes`) make ``replay_share`` of
+    each batch's collected images, so that the known objects keep their real look
+    (0: the new scenes alone). Registered as ``name`` with ``parent`` as its parent.
     """
     if new not in parent.unsegmented:
         raise ValueError(f"model set {parent.name} has no object {new!r} known by auto-encoder only (its unsegmented: {', '.join(parent.unsegmented) or 'none'})")
@@ -293,15 +322,17 @@ def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectMod
     settings = settings or profile.finetune
     seed = profile.seed if seed is None else seed
     classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
+    replay = segmentation_scenes(parent.name, cache_dir) if replay_share > 0 else []
     seg = finetune_segmentation(Path(parent.segmentation), [models[n] for n in [*classes, new]], profile.segmentation, settings, scenes,
-                                seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+                                seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer, replay=replay, replay_share=replay_share)
     ae, pairs = finetune_autoencoder(Path(parent.autoencoders[new]), models[new], profile.autoencoder, settings, scenes, seed=seed,
                                      cache_dir=cache_dir, progress=progress, renderer=renderer)
     images = len(image_refs(scenes))
     entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={**parent.autoencoders, new: str(ae)},
         codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.unsegmented if n != new],
-        data={"kind": "learned", "object": new, "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": {new: pairs}},
+        data={"kind": "learned", "object": new, "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": {new: pairs},
+              "replayed": [str(s) for s in replay], "replay_share": replay_share if replay else 0.0},
         settings={"finetune": asdict(settings), "seed": seed},
         steps={**parent.steps, "segmentation": settings.segmentation_steps, f"autoencoder {new}": settings.autoencoder_steps if pairs else 0},
     ), cache_dir)

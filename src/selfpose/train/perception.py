@@ -143,6 +143,19 @@ def added_set_name(parent: ModelSet, name: str) -> str:
     return f"{parent.name}+{name}"
 
 
+def object_networks(model: ObjectModel, profile: Profile, step_deg: float | None = None, *, cache_dir=None, progress: bool = True, renderer=None) -> Path:
+    """``model``'s auto-encoder (trained here, or reused from the cache) and its codebook at ``step_deg`` (the profile's by default); the checkpoint."""
+    from selfpose.perception.codebook import cached_codebook
+    from selfpose.perception.models import load_autoencoder
+    from selfpose.perception.rotation_grid import RotationGrid
+
+    ckpt = train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+    net, _ = load_autoencoder(ckpt)
+    step = profile.codebook.step_deg if step_deg is None else step_deg
+    cached_codebook(model, net, RotationGrid(step), profile.autoencoder.render_depth, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    return Path(ckpt)
+
+
 def add_object(parent: ModelSet, model: ObjectModel, profile: Profile, *, cache_dir=None, progress: bool = True, renderer=None) -> ModelSet:
     """Register ``parent`` plus ``model`` known by its auto-encoder only (trained here, or reused from the cache), its codebook built.
 
@@ -152,17 +165,11 @@ def add_object(parent: ModelSet, model: ObjectModel, profile: Profile, *, cache_
     initialization over its codebook. ``selfpose learn`` then teaches the segmentation its class.
     ValueError where the segmentation has a class for ``model`` (retrain or fine-tune that set instead).
     """
-    from selfpose.perception.codebook import cached_codebook
-    from selfpose.perception.models import load_autoencoder
-    from selfpose.perception.rotation_grid import RotationGrid
-
     if parent.data.get("kind") == "added" and parent.data.get("object") == model.name and parent.parent:
         parent = get_set(parent.parent, cache_dir)  # the object imported again: its set is made again from the same parent
     if model.name in parent.segmented:
         raise ValueError(f"model set {parent.name} already segments {model.name}; a changed model needs its networks trained again")
-    ckpt = train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-    net, _ = load_autoencoder(ckpt)
-    cached_codebook(model, net, RotationGrid(parent.codebook_step_deg), profile.autoencoder.render_depth, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    ckpt = object_networks(model, profile, parent.codebook_step_deg, cache_dir=cache_dir, progress=progress, renderer=renderer)
     entry = ModelSet(
         name=added_set_name(parent, model.name), profile=parent.profile, segmentation=parent.segmentation,
         autoencoders={**parent.autoencoders, model.name: str(ckpt)}, codebook_step_deg=parent.codebook_step_deg,

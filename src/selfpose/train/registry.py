@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from selfpose.cache import atomic_write_bytes, resolve_cache_dir
+from selfpose.data.bop import SCENE_GT
 
 REGISTRY_DIR = "registry"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
@@ -124,3 +125,20 @@ def lineage(name: str, cache_dir=None) -> list[ModelSet]:
         out.append(s)
         current = s.parent
     return out
+
+
+def segmentation_scenes(name: str, cache_dir=None) -> list[Path]:
+    """The collected scenes the set's segmentation network was fine-tuned on, those still on disk.
+
+    Along the lineage: a set that added an object by auto-encoder only keeps its
+    parent's segmentation (and so its scenes); a fine-tuned set's scenes are its
+    collections' (a round's fine-tuning takes every round so far), a learned set's
+    also those it replayed. A synthetic-only set has none.
+    """
+    for s in lineage(name, cache_dir):
+        kind = s.data.get("kind")
+        if kind == "added":
+            continue
+        scenes = [*s.data.get("replayed", []), *s.data.get("scenes", [])] if kind in ("collected", "learned") else []
+        return [Path(p) for p in dict.fromkeys(scenes) if (Path(p) / SCENE_GT).is_file()]
+    return []
