@@ -132,8 +132,9 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
         parent_meta = {**ckpt.meta, "classes": names, "model_hashes": [m.content_hash for m in models], "net": net.cfg.to_meta(),
                        "added_classes": names[len(classes):]}
     own = {k: v for k, v in asdict(settings).items() if not k.startswith("autoencoder")}
-    if replay:
-        own = {**own, "replay": scenes_hash(replay), "replay_share": replay_share}
+    replayed = {"scenes": [str(s) for s in replay], "hash": scenes_hash(replay), "images": len(image_refs(replay)), "share": replay_share} if replay else None
+    if replayed:
+        own = {**own, "replay": replayed["hash"], "replay_share": replay_share}
     meta = _finetune_meta(parent_meta, parent_hash, scenes, own, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{SEGMENTATION_KIND}-finetuned", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -146,14 +147,14 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
         return segmentation_loss(out, batch["labels"], batch["directions"], batch["centre_depth"], weights)
 
     provenance = _collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed)
-    if replay:
-        provenance["data"]["replay"] = {"scenes": [str(s) for s in replay], "hash": scenes_hash(replay), "images": len(image_refs(replay)), "share": replay_share}
+    if replayed:
+        provenance["data"]["replay"] = replayed
     torch.manual_seed(seed)
     return run_training(
         kind=SEGMENTATION_KIND, meta=meta, ckpt_path=out_dir / "segmentation.pt", net=net, lr=settings.segmentation_lr,
         steps=settings.segmentation_steps, checkpoint_every=cfg.checkpoint_every,
         batches=partial(mixed_scene_batches, models, cfg, settings, list(scenes), seed, replay=replay, replay_share=replay_share), loss=loss,
-        title=f"fine-tune segmentation ({len(image_refs(scenes))} real images" + (f", {len(image_refs(replay))} replayed)" if replay else ")"),
+        title=f"fine-tune segmentation ({len(image_refs(scenes))} real images" + (f", {replayed['images']} replayed)" if replayed else ")"),
         progress=progress, precision=precision,
         renderer=renderer, prefetch=cfg.prefetch, provenance=provenance,
     )
