@@ -249,16 +249,22 @@ def test_learning_an_added_object_gives_the_segmentation_its_class_from_the_pare
                                unsegmented=["cracker_box"], data={"kind": "added", "object": "cracker_box"}))
     profile = Profile(name="tiny", objects=("foam_brick",), segmentation=SEG, autoencoder=AE, finetune=FT)
     scenes = dataset_scenes(root)
+    # the box wears a look learned from the labels (a plain import would): the new set records it, and loading it puts it on
+    catalog = Catalog()
+    look_id = catalog.add_look("cracker_box", np.tile(np.uint8([200, 180, 20]), (len(models["cracker_box"].vertices), 1)), {"labels": 4})
+    worn = {**models, "cracker_box": catalog.get("cracker_box", look=look_id)}
 
-    learned = learn_object(parent, profile, models, scenes, "tiny-learned", "cracker_box", progress=False, renderer=renderer)
+    learned = learn_object(parent, profile, worn, scenes, "tiny-learned", "cracker_box", progress=False, renderer=renderer, look=(look_id, {"labels": 4}))
 
     assert learned.parent == parent.name and learned.unsegmented == [] and learned.segmented == list(NAMES)
+    assert learned.looks == {"cracker_box": look_id} and learned.data["look"] == {"id": look_id, "labels": 4} and get_set("tiny-learned").looks == learned.looks
     assert learned.data["kind"] == "learned" and learned.data["object"] == "cracker_box" and learned.data["real_rois"] == {"cracker_box": 4}
     assert learned.autoencoders["foam_brick"] == aes["foam_brick"] and learned.autoencoders["cracker_box"] != aes["cracker_box"]
     net, meta = load_segmentation(learned.segmentation)
     assert meta["classes"] == list(NAMES) and meta["added_classes"] == ["cracker_box"] and net.cfg.num_classes == 2
     p = load_set(learned, Catalog(), renderer=renderer)
     assert p.classes == list(NAMES) and p.label("cracker_box") == 2 and p.unsegmented == [] and PerceptionModels.UNSEGMENTED not in (p.label(n) for n in NAMES)
+    assert p.models["cracker_box"].content_hash == worn["cracker_box"].content_hash and p.models["foam_brick"].content_hash == models["foam_brick"].content_hash
     # the new class is learned from the collected labels: the box's pixels of the real images are called the box more often than before
     data = CollectedScenes(scenes, list(NAMES), (TINY_SCENES.width, TINY_SCENES.height))
     batch = batch_tensors([data.sample(i) for i in range(len(data))], use_depth=True)

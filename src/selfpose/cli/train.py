@@ -72,7 +72,7 @@ def finetune(
     from selfpose.data.collected import select_scenes
     from selfpose.objects.catalog import Catalog
     from selfpose.train.finetune import finetune_perception
-    from selfpose.train.perception import synthetic_set_name
+    from selfpose.train.perception import set_models, synthetic_set_name
     from selfpose.train.registry import check_name, get_set
 
     prof = _profile(profile, None)
@@ -85,7 +85,7 @@ def finetune(
     if not scenes:
         raise UserError(f"no finished scenes in {', '.join(map(str, datasets))}")
     catalog = Catalog(cache)
-    models = {n: catalog.get(n) for n in base.objects}
+    models = set_models(base, catalog)
     child = finetune_perception(base, prof, models, scenes, name, cache_dir=cache, progress=True)
     typer.echo(f"model set {child.name}: fine-tuned from {base.name} on {child.data['images']} images of {len(scenes)} scenes")
 

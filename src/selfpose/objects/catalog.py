@@ -4,6 +4,10 @@ Layout under the cache directory::
 
     objects/<name>/model.npz      arrays: vertices, faces, normals, uv, textures, vertex colours
     objects/<name>/meta.json      name, symmetry, mass, size, source, notes, content hash, generator
+    objects/<name>/looks/<id>.npz a catalog look learned later (vertex colours; ``selfpose learn``), with <id>.json
+
+A look replaces the catalog material alone (geometry and the world's look stay):
+``get(name, look=id)`` is the model as a model set that learned that look sees it.
 
 Built-in objects are generated on first use and rebuilt when the generator's
 version changes. Each entry is written atomically (a temporary directory and
@@ -12,6 +16,7 @@ one rename), so an interrupted build never leaves a half-written object.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -19,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from selfpose.cache import atomic_directory, resolve_cache_dir
-from selfpose.objects.model import Material, ObjectModel, Symmetry
+from selfpose.cache import atomic_directory, atomic_write_bytes, resolve_cache_dir
+from selfpose.objects.model import Material, ObjectModel, Symmetry, with_look
 
 FORMAT_VERSION = 1
 
@@ -149,7 +154,10 @@ class Catalog:
         return name in self.builtin_names() or (self.root / name / "meta.json").is_file()
 
     # -- access --------------------------------------------------------------------------
-    def get(self, name: str) -> ObjectModel:
+    def get(self, name: str, look: str | None = None) -> ObjectModel:
+        """The object ``name``; with ``look``, with that learned catalog look (:meth:`add_look`) in place of its own."""
+        if look:
+            return self._with_look(name, look)
         if name in self._loaded:
             return self._loaded[name]
         if name in self.builtin_names():
@@ -159,6 +167,37 @@ class Catalog:
         else:
             raise CatalogError(f"unknown object {name!r}; known: {', '.join(self.names())}")
         self._loaded[name] = model
+        return model
+
+    def add_look(self, name: str, vertex_colors: np.ndarray, about: dict | None = None) -> str:
+        """Store a learned catalog look of ``name`` ((V, 3) uint8 vertex colours); its id (a hash of the colours and the model)."""
+        model = self.get(name)
+        vc = np.ascontiguousarray(vertex_colors, dtype=np.uint8)
+        if vc.shape != (len(model.vertices), 3):
+            raise CatalogError(f"a look of {name} needs ({len(model.vertices)}, 3) vertex colours, got {vc.shape}")
+        look = hashlib.sha256(model.content_hash.encode() + vc.tobytes()).hexdigest()[:12]
+        folder = self.root / name / "looks"
+        buf = io.BytesIO()
+        np.savez_compressed(buf, vertex_colors=vc, model_hash=np.array(model.content_hash))
+        atomic_write_bytes(folder / f"{look}.json", json.dumps({"model_hash": model.content_hash, **(about or {})}, indent=1).encode())
+        atomic_write_bytes(folder / f"{look}.npz", buf.getvalue())
+        return look
+
+    def _with_look(self, name: str, look: str) -> ObjectModel:
+        key = f"{name}@{look}"
+        if key in self._loaded:
+            return self._loaded[key]
+        base = self.get(name)
+        path = self.root / name / "looks" / f"{look}.npz"
+        try:
+            with np.load(path) as z:
+                vc, made_for = z["vertex_colors"], str(z["model_hash"])
+        except (OSError, ValueError, KeyError) as e:
+            raise CatalogError(f"look {look} of {name} is missing or unreadable ({path}); learn it again with `selfpose learn {name}`") from e
+        if made_for != base.content_hash:
+            raise CatalogError(f"look {look} of {name} was learned for another version of its model; learn it again with `selfpose learn {name}`")
+        model = with_look(base, vc, f"catalog look {look}: learned from the robot's labels")
+        self._loaded[key] = model
         return model
 
     def _builtin(self, name: str) -> ObjectModel:

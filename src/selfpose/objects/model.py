@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from functools import cached_property
 
@@ -207,3 +207,16 @@ class ObjectModel:
         mesh = trimesh.Trimesh(self.vertices, self.faces, process=False)
         mesh.merge_vertices(merge_tex=True, merge_norm=True)
         return bool(mesh.is_watertight and mesh.is_winding_consistent)
+
+
+def is_plain(material: Material) -> bool:
+    """True for a look of one colour (an untextured import's plain albedo): it says nothing of the object's appearance."""
+    vc = material.vertex_colors
+    return material.texture is None and vc is not None and bool((vc == vc[0]).all())
+
+
+def with_look(model: ObjectModel, vertex_colors: np.ndarray, note: str) -> ObjectModel:
+    """``model`` with catalog look ``vertex_colors`` (V, 3) uint8 (its shininess kept; the world's look unchanged)."""
+    mat = model.catalog
+    look = Material(vertex_colors=vertex_colors, specular=mat.specular, shininess=mat.shininess, metallic=mat.metallic)
+    return replace(model, catalog=look, notes=(*model.notes, note))

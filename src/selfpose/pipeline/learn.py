@@ -9,10 +9,14 @@ makes it a class of its own, in resumable stages recorded in ``<out>/run.json``:
 2. ``collect``: the robot collects scenes of the object alone, then beside the
    objects the set already segments (every clutter setup holds it:
    :class:`~selfpose.collect.loop.Curriculum` ``focus``), with the set's networks;
-3. ``finetune``: the segmentation network gets a class for the object, starting
-   from the set's weights, and the object's auto-encoder is fine-tuned on its
-   real RoIs (:func:`~selfpose.train.finetune.learn_object`); registered as
-   ``<set>-learned`` with the set as its parent;
+3. ``finetune``: an object whose catalog look is one plain colour (an untextured
+   import) first gets its look from the collected labels, one colour per vertex
+   (:mod:`selfpose.train.look`; stored in the catalog beside the object), so that
+   the synthetic half of each batch shows it as the robot sees it; then the
+   segmentation network gets a class for the object, starting from the set's
+   weights, and the object's auto-encoder is fine-tuned on its real RoIs
+   (:func:`~selfpose.train.finetune.learn_object`); registered as
+   ``<set>-learned`` with the set as its parent and the look it learned;
 4. ``evaluate`` and ``report``: the harness scores both sets on the held-out
    scenes (the new object's F1 and ADD-S AUC, the known objects' F1, before and after).
 
@@ -45,6 +49,7 @@ class LearnSettings:
     heldout: HeldoutSettings = field(default_factory=lambda: HeldoutSettings(scenes=6, objects_per_scene=3, views_per_scene=4, seed=200_000))
     pose_images: int | None = 12  # held-out images the new object's pose is scored on (None: all)
     replay_share: float = 0.5  # of fine-tuning's collected images, the share from the scenes the set learnt from (the known objects' real look; 0: none)
+    learn_look: bool = True  # a plain catalog look (an untextured import) is replaced by one learned from the labels before fine-tuning
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -175,14 +180,32 @@ class LearnJob:
 
     def _finetune(self) -> None:
         from selfpose.data.bop import dataset_scenes, dataset_stats
+        from selfpose.objects.model import is_plain
         from selfpose.train.finetune import learn_object
+        from selfpose.train.perception import set_models
 
         scenes = dataset_scenes(self.data_root) if (self.data_root / "objects.json").is_file() else []
         if not scenes or dataset_stats(self.data_root).instances_per_object.get(self.name, 0) == 0:
             raise ValueError(f"the robot labelled no image of {self.name} in {self.data_root}: nothing to learn its look from")
-        models = {n: self.catalog.get(n) for n in self.parent.objects}
+        models = set_models(self.parent, self.catalog)
+        look = None
+        if self.settings.learn_look and is_plain(models[self.name].catalog):
+            look = self._learn_look(models[self.name], scenes)
+            models[self.name] = self.catalog.get(self.name, look=look[0])
         learn_object(self.parent, self.profile, models, scenes, self.learned_name, self.name, cache_dir=self.cache_dir, progress=self.progress,
-                     replay_share=self.settings.replay_share)
+                     replay_share=self.settings.replay_share, look=look)
+
+    def _learn_look(self, model, scenes: list[Path]) -> tuple[str, dict]:
+        """The catalog look of ``model`` learned from its labels in ``scenes``: (id, what it came from)."""
+        from selfpose.render.renderer import Renderer
+        from selfpose.train.look import learn_look
+
+        with Renderer() as renderer:
+            look = learn_look(model, scenes, renderer)
+        about = look.about()
+        look_id = self.catalog.add_look(self.name, look.vertex_colors, about)
+        self.say(f"    its look from {look.labels} labels ({look.seen:.0%} of its vertices seen): catalog look {look_id}")
+        return look_id, about
 
 
 @dataclass(frozen=True)

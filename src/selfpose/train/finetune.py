@@ -126,7 +126,7 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
     if names[: len(classes)] != classes:
         raise ValueError(f"{parent} segments {classes}; the classes to fine-tune, {names}, must begin with them")
     parent_hash = weights_hash(net)
-    parent_meta = ckpt.meta
+    parent_meta = {**ckpt.meta, "model_hashes": [m.content_hash for m in models[: len(classes)]]}  # a look learned since: the models it learns from now
     if len(names) > len(classes):
         net = with_added_classes(net, len(names) - len(classes))
         parent_meta = {**ckpt.meta, "classes": names, "model_hashes": [m.content_hash for m in models], "net": net.cfg.to_meta(),
@@ -241,7 +241,7 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
             return Path(parent), 0
         parent_hash = weights_hash(net)
         own = {k: v for k, v in asdict(settings).items() if not k.startswith("segmentation")}
-        meta = _finetune_meta(ckpt.meta, parent_hash, scenes, own, seed)
+        meta = _finetune_meta({**ckpt.meta, "model_hash": model.content_hash}, parent_hash, scenes, own, seed)  # the look it now learns from
         out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{AUTOENCODER_KIND}-{model.name}-finetuned", meta)
         out_dir.mkdir(parents=True, exist_ok=True)
         ckpt_path = out_dir / "autoencoder.pt"
@@ -292,7 +292,7 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
     images = len(image_refs(scenes))
     entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
-        codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.autoencoders if n not in classes],
+        codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.autoencoders if n not in classes], looks=dict(parent.looks),
         data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
         settings={"finetune": asdict(settings), "seed": seed},
         steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},
@@ -306,7 +306,7 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
 
 def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, new: str, *,
                  settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True, renderer=None,
-                 replay_share: float = 0.5) -> ModelSet:
+                 replay_share: float = 0.5, look: tuple[str, dict] | None = None) -> ModelSet:
     """``selfpose learn``'s training: ``parent``'s segmentation fine-tuned with a class added for ``new``, ``new``'s auto-encoder on its real RoIs.
 
     ``new`` is one of ``parent``'s objects known by auto-encoder only; the other
@@ -314,7 +314,9 @@ def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectMod
     cannot change another's). The scenes the parent's segmentation was fine-tuned on
     (:func:`~selfpose.train.registry.segmentation_scenes`) make ``replay_share`` of
     each batch's collected images, so that the known objects keep their real look
-    (0: the new scenes alone). Registered as ``name`` with ``parent`` as its parent.
+    (0: the new scenes alone). ``look``: (id, about) of the catalog look learned for
+    ``new`` from the same scenes (:mod:`selfpose.train.look`), which ``models[new]``
+    then wears; the set records it. Registered as ``name`` with ``parent`` as its parent.
     """
     if new not in parent.unsegmented:
         raise ValueError(f"model set {parent.name} has no object {new!r} known by auto-encoder only (its unsegmented: {', '.join(parent.unsegmented) or 'none'})")
@@ -332,8 +334,9 @@ def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectMod
     entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={**parent.autoencoders, new: str(ae)},
         codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.unsegmented if n != new],
+        looks={**parent.looks, **({new: look[0]} if look else {})},
         data={"kind": "learned", "object": new, "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": {new: pairs},
-              "replayed": [str(s) for s in replay], "replay_share": replay_share if replay else 0.0},
+              "replayed": [str(s) for s in replay], "replay_share": replay_share if replay else 0.0, **({"look": {"id": look[0], **look[1]}} if look else {})},
         settings={"finetune": asdict(settings), "seed": seed},
         steps={**parent.steps, "segmentation": settings.segmentation_steps, f"autoencoder {new}": settings.autoencoder_steps if pairs else 0},
     ), cache_dir)

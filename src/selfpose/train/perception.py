@@ -119,13 +119,17 @@ def resolve_set(profile: Profile, name: str | None, catalog: Catalog, cache_dir=
     raise RegistryError(f"no networks of the {profile.name} profile yet: train them with `selfpose train perception --profile {profile.name}`")
 
 
+def set_models(model_set: ModelSet, catalog: Catalog) -> dict[str, ObjectModel]:
+    """The set's objects as its networks know them: each with the catalog look the set learned for it, if any."""
+    return {n: catalog.get(n, look=model_set.looks.get(n)) for n in model_set.autoencoders}
+
+
 def load_set(model_set: ModelSet, catalog: Catalog, *, cache_dir=None, progress: bool = False, renderer=None) -> PerceptionModels:
     """Load a registered set (building codebooks of new weights); CheckpointError if a file is missing or does not fit."""
-    names = list(model_set.autoencoders)
     return load_models(
         model_set.segmentation,
         model_set.autoencoders,
-        {n: catalog.get(n) for n in names},
+        set_models(model_set, catalog),
         codebook_step_deg=model_set.codebook_step_deg,
         cache_dir=cache_dir,
         renderer=renderer,
@@ -174,6 +178,7 @@ def add_object(parent: ModelSet, model: ObjectModel, profile: Profile, *, cache_
         name=added_set_name(parent, model.name), profile=parent.profile, segmentation=parent.segmentation,
         autoencoders={**parent.autoencoders, model.name: str(ckpt)}, codebook_step_deg=parent.codebook_step_deg,
         parent=parent.name, rotation_head=parent.rotation_head, unsegmented=[*(n for n in parent.unsegmented if n != model.name), model.name],
+        looks={n: k for n, k in parent.looks.items() if n != model.name},
         data={"kind": "added", "object": model.name, "model_hash": model.content_hash},
         settings={"autoencoder": asdict(profile.autoencoder)},
         steps={**parent.steps, f"autoencoder {model.name}": profile.autoencoder.steps},

@@ -48,6 +48,7 @@ class ModelSet:
     parent: str | None = None
     rotation_head: str | None = None  # PoseCNN's head beside this segmentation network (the baseline; optional)
     unsegmented: list[str] = field(default_factory=list)  # objects it knows by auto-encoder only (no segmentation class: found from depth)
+    looks: dict[str, str] = field(default_factory=dict)  # object → the catalog look its networks learned (Catalog.get(name, look=)); others: the catalog's own
     data: dict[str, Any] = field(default_factory=dict)  # {"kind": "synthetic", "seed"} or {"kind": "collected", "scenes", "hash", "images"}
     settings: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)
