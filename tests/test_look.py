@@ -12,8 +12,8 @@ from selfpose.objects.catalog import Catalog, CatalogError
 from selfpose.objects.model import Material, ObjectModel, is_plain, with_look
 from selfpose.rotations import rot_x, rot_z
 from selfpose.train.look import LookSettings, learn_look
-from selfpose.train.registry import ModelSet
 from selfpose.train.perception import set_models
+from selfpose.train.registry import ModelSet
 
 W, H = 200, 150
 K = intrinsics(260.0, 260.0, 99.5, 74.5)
@@ -88,7 +88,7 @@ def test_a_look_lives_beside_the_object_in_the_catalog_and_a_model_set_wears_it(
     assert set_models(s, catalog)[plain.name].content_hash == plain.content_hash
     s.looks = {plain.name: look_id}
     assert set_models(s, catalog)[plain.name].content_hash == worn.content_hash
-    with pytest.raises(CatalogError, match="does not exist|missing"):
+    with pytest.raises(CatalogError, match="missing or unreadable"):
         catalog.get(plain.name, look="000000000000")
     with pytest.raises(CatalogError, match="vertex colours"):
         catalog.add_look(plain.name, look.vertex_colors[:10])
