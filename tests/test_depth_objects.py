@@ -67,6 +67,8 @@ def test_unexplained_blobs_go_to_the_largest_objects_and_explained_pixels_are_le
     assert small[40, 210] and not small[130, 120]
     tries = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3)["small"]
     assert len(tries) == 2 and tries[0][130, 120] and tries[1][40, 210]  # its own blob (the largest), then the other
+    own = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3, min_alternative_share=0.25)["small"]
+    assert len(own) == 1 and own[0][130, 120]  # the 600-px blob is a fifth of its own: no alternative
     assert unexplained_masks([], above, explained, {}) == {}
 
 

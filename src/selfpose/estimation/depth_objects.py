@@ -75,7 +75,7 @@ def fit_plane(depth: np.ndarray, K: np.ndarray, *, near: np.ndarray | None = Non
 
 
 def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.ndarray, diameters: Mapping[str, float], *,
-                      min_pixels: int = 40, margin_px: int = 2, alternatives: int = 1) -> dict[str, list[np.ndarray]]:
+                      min_pixels: int = 40, margin_px: int = 2, alternatives: int = 1, min_alternative_share: float = 0.0) -> dict[str, list[np.ndarray]]:
     """Per object of ``names`` (no segmentation class), its candidate pixels: connected blobs of what stands on the table (``above``) that no known object explains.
 
     ``explained`` (H, W) bool: pixels of the other objects on the table (grown by
@@ -83,7 +83,9 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     ``min_pixels`` are dropped; the largest blobs go to the largest objects (by
     diameter), one each, and each object's list goes on with the other blobs by size,
     ``alternatives`` in all: what stands there may be a known object the
-    segmentation missed, so the initializer tries the next. An object left without a blob is left out.
+    segmentation missed, so the initializer tries the next; an alternative smaller
+    than ``min_alternative_share`` of the object's own blob (a sliver beside a
+    known object's outline) is none. An object left without a blob is left out.
     """
     if not names:
         return {}
@@ -94,7 +96,8 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     ordered = sorted(names, key=lambda n: -diameters.get(n, 0.0))
     out = {}
     for n, own in zip(ordered, blobs):
-        out[n] = [labels == b for b in [own, *(b for b in blobs if b != own)][: max(1, alternatives)]]
+        others = [b for b in blobs if b != own and stats[b, cv2.CC_STAT_AREA] >= min_alternative_share * stats[own, cv2.CC_STAT_AREA]]
+        out[n] = [labels == b for b in [own, *others][: max(1, alternatives)]]
     return out
 
 
