@@ -95,3 +95,16 @@ def test_a_look_lives_beside_the_object_in_the_catalog_and_a_model_set_wears_it(
     catalog.add(with_look(plain, look.vertex_colors, "changed"), overwrite=True)  # a changed model: its old looks are gone with it
     with pytest.raises(CatalogError):
         Catalog(tmp_path / "cache").get(plain.name, look=look_id)
+
+
+def test_the_report_shows_the_looks_side_by_side(labelled, renderer):
+    from selfpose.render.contact_sheet import looks_sheet
+
+    real, plain, scenes = labelled
+    learned = with_look(plain, learn_look(plain, scenes, renderer).vertex_colors, "learned")
+    sheet = np.asarray(looks_sheet([("imported", plain, "catalog"), ("learned", learned, "catalog"), ("the world", real, "physical")],
+                                   view_size=64, azimuths_deg=(0, 90), renderer=renderer)).astype(int)
+    assert sheet.shape == (3 * 64, 110 + 2 * 64, 3)
+    rows = [sheet[64 * r:64 * (r + 1), 110:] for r in range(3)]
+    redness = [float((row[..., 0] - row[..., 2]).max()) for row in rows]
+    assert redness[0] < 20 < redness[1] and redness[2] > 20  # grey as imported; red where the world is red once learned

@@ -19,9 +19,10 @@ from dataclasses import asdict, replace
 import numpy as np
 
 from selfpose.cache import atomic_write_bytes
-from selfpose.evaluate.results import Section, Table, write_section
+from selfpose.evaluate.results import Image, Section, Table, write_section
 from selfpose.pipeline.job import Cell
 from selfpose.pipeline.learn import LearnJob
+from selfpose.train.registry import get_set
 from selfpose.world.config import WorldConfig
 
 SECTION = "learn"
@@ -78,13 +79,29 @@ class SimulatedLearn:
         from selfpose.evaluate.report import write_report
 
         job = self.job
-        write_section(job.out, learn_section(json.loads((job.out / "learn_scores.json").read_text()), job.state.stages))
+        images = [self._looks()] if job.name in get_set(job.learned_name, job.cache_dir).looks else []
+        write_section(job.out, learn_section(json.loads((job.out / "learn_scores.json").read_text()), job.state.stages, images))
         html, _ = write_report(job.out, title=f"selfpose learn {job.name}")
         job.say(f"    wrote {html}")
 
 
-def learn_section(doc: dict, stages: dict[str, float]) -> Section:
-    """The report's section of one learned object from ``learn_scores.json``."""
+    def _looks(self) -> Image:
+        """The new object as the networks knew it before and after, and as the world shows it: ``<out>/looks/<name>.png``."""
+        from selfpose.render.contact_sheet import looks_sheet, save_png
+        from selfpose.render.renderer import Renderer
+
+        job = self.job
+        before = job.perception(job.parent.name).models[job.name]
+        after = job.perception(job.learned_name).models[job.name]
+        with Renderer() as renderer:
+            sheet = looks_sheet([("imported", before, "catalog"), ("learned", after, "catalog"), ("the world", before, "physical")], renderer=renderer)
+        rel = f"looks/{job.name}.png"
+        save_png(sheet, job.out / rel)
+        return Image(rel, f"{job.name}: its catalog look as imported and as learned from the robot's labels, and what the world shows")
+
+
+def learn_section(doc: dict, stages: dict[str, float], images: list[Image] = ()) -> Section:
+    """The report's section of one learned object from ``learn_scores.json`` (``images``: pictures to show with it)."""
     from selfpose.evaluate.pose_metrics import auc
 
     name, f1 = doc["object"], doc["f1"]
@@ -98,7 +115,9 @@ def learn_section(doc: dict, stages: dict[str, float]) -> Section:
         text=[f"Before: model set {doc['before']}, {name} known by its auto-encoder only (found from depth, accepted on its shape). "
               f"After: {doc['after']}, its segmentation class and auto-encoder fine-tuned on the scenes the robot labelled. "
               f"Scored on {doc['images']} held-out images, each with {name} beside known objects (oracle truth); "
-              f"intervals are paired 95% bootstraps over the images."],
+              f"intervals are paired 95% bootstraps over the images."
+              + (" Its catalog look was one plain colour; learning first gave it colours per vertex from the labelled views." if images else "")],
+        images=list(images),
         tables=[
             Table("Segmentation F1 per object, before and after", ["object", "before", "after", "after − before [95%]"], rows),
             Table(f"{name}: pose (RGB-D filter + SDF refinement)", ["", "before", "after", "after − before [95%]"],
