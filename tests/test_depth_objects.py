@@ -67,8 +67,13 @@ def test_unexplained_blobs_go_to_the_largest_objects_and_explained_pixels_are_le
     assert small[40, 210] and not small[130, 120]
     tries = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3)["small"]
     assert len(tries) == 2 and tries[0][130, 120] and tries[1][40, 210]  # its own blob (the largest), then the other
-    own = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3, min_alternative_share=0.25)["small"]
-    assert len(own) == 1 and own[0][130, 120]  # the 600-px blob is a fifth of its own: no alternative
+    depth = np.full((H, W), 0.5)  # at 0.5 m with f = 500 px, a face of 4 x 6 cm is 2,400 px
+    few = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3, min_alternative_share=0.25,
+                            depth=depth, focal_px=500.0, smallest_face_m2={"small": 0.04 * 0.06})["small"]
+    assert len(few) == 2  # the 600-px blob is a quarter of the object's smallest silhouette: still a candidate
+    few = unexplained_masks(["small"], above, explained, {"small": 0.08}, min_pixels=40, alternatives=3, min_alternative_share=0.3,
+                            depth=depth, focal_px=500.0, smallest_face_m2={"small": 0.04 * 0.06})["small"]
+    assert len(few) == 1 and few[0][130, 120]  # below 30% of it: a sliver, no attempt; its own blob stays whatever its size
     assert unexplained_masks([], above, explained, {}) == {}
 
 

@@ -75,7 +75,9 @@ def fit_plane(depth: np.ndarray, K: np.ndarray, *, near: np.ndarray | None = Non
 
 
 def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.ndarray, diameters: Mapping[str, float], *,
-                      min_pixels: int = 40, margin_px: int = 2, alternatives: int = 1, min_alternative_share: float = 0.0) -> dict[str, list[np.ndarray]]:
+                      min_pixels: int = 40, margin_px: int = 2, alternatives: int = 1, min_alternative_share: float = 0.0,
+                      depth: np.ndarray | None = None, focal_px: float | None = None,
+                      smallest_face_m2: Mapping[str, float] | None = None) -> dict[str, list[np.ndarray]]:
     """Per object of ``names`` (no segmentation class), its candidate pixels: connected blobs of what stands on the table (``above``) that no known object explains.
 
     ``explained`` (H, W) bool: pixels of the other objects on the table (grown by
@@ -83,9 +85,13 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     ``min_pixels`` are dropped; the largest blobs go to the largest objects (by
     diameter), one each, and each object's list goes on with the other blobs by size,
     ``alternatives`` in all: what stands there may be a known object the
-    segmentation missed, so the initializer tries the next; an alternative smaller
-    than ``min_alternative_share`` of the object's own blob (a sliver beside a
-    known object's outline) is none. An object left without a blob is left out.
+    segmentation missed, so the initializer tries the next. With ``depth`` (H, W)
+    metres, ``focal_px`` and each object's ``smallest_face_m2`` (the product of its
+    two smallest extents), an alternative smaller than ``min_alternative_share`` of
+    the object's smallest silhouette at the blob's median depth, f² · face / z²
+    pixels (a sliver beside a known object's outline), is none: the object's own
+    blob may be another object's, so the size of the blob it takes is what counts.
+    An object left without a blob is left out.
     """
     if not names:
         return {}
@@ -95,8 +101,17 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     blobs = sorted((i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_pixels), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
     ordered = sorted(names, key=lambda n: -diameters.get(n, 0.0))
     out = {}
+
+    def _big_enough(name: str, blob: np.ndarray, area: int) -> bool:
+        if min_alternative_share <= 0 or depth is None or focal_px is None or not smallest_face_m2 or name not in smallest_face_m2:
+            return True
+        z = depth[blob & (depth > 0)]
+        if not len(z):
+            return False
+        return area >= min_alternative_share * focal_px**2 * smallest_face_m2[name] / float(np.median(z)) ** 2
+
     for n, own in zip(ordered, blobs):
-        others = [b for b in blobs if b != own and stats[b, cv2.CC_STAT_AREA] >= min_alternative_share * stats[own, cv2.CC_STAT_AREA]]
+        others = [b for b in blobs if b != own and _big_enough(n, labels == b, stats[b, cv2.CC_STAT_AREA])]
         out[n] = [labels == b for b in [own, *others][: max(1, alternatives)]]
     return out
 

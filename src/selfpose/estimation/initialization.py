@@ -60,7 +60,7 @@ class InitSettings:
     shape_attempts: int = 2  # attempts, at most, for an object whose best pose so far passed the shape check only
     depth_objects: bool = True  # an object with no segmentation class: its pixels from depth (what stands on the table, unexplained)
     blob_candidates: int = 3  # such an object's attempts go through this many blobs (its own, then the others by size)
-    min_alternative_share: float = 0.25  # ... the others only where at least this share of its own blob's pixels (no slivers)
+    min_alternative_share: float = 0.25  # ... the others only where at least this share of its smallest silhouette there (no slivers)
 
 
 class PoseInitializer:
@@ -264,7 +264,8 @@ class PoseInitializer:
                     explained |= self.renderer.render(K, (w, h), [(p.models[n], T) for n, T in posed.items()]).mask > 0
                 blobs = unexplained_masks(lacking, above_plane(depth, K, plane), explained, {n: p.models[n].diameter for n in lacking},
                                           min_pixels=self.settings.min_class_pixels, alternatives=self.settings.blob_candidates,
-                                          min_alternative_share=self.settings.min_alternative_share)
+                                          min_alternative_share=self.settings.min_alternative_share, depth=depth, focal_px=float(K[0, 0]),
+                                          smallest_face_m2={n: float(np.prod(np.sort(p.models[n].extents)[:2])) for n in lacking})
                 for n, candidates in blobs.items():
                     masks[n] = (None, candidates[0])
         return seg, masks, blobs
