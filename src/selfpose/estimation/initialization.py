@@ -61,6 +61,7 @@ class InitSettings:
     depth_objects: bool = True  # an object with no segmentation class: its pixels from depth (what stands on the table, unexplained)
     blob_candidates: int = 3  # such an object's attempts go through this many blobs (its own, then the others by size)
     min_alternative_share: float = 0.25  # ... the others only where at least this share of its smallest silhouette there (no slivers)
+    depth_for_depth_objects: bool = True  # such an object (its look unknown to colour) runs the RGB-D filter from its first attempt
 
 
 class PoseInitializer:
@@ -197,7 +198,7 @@ class PoseInitializer:
                     masks[n] = (None, blobs[n][(r.attempts - 1) % len(blobs[n])])
                 det, mask = masks[n]
                 global_search = det is None or r.attempts > 2
-                use_depth = n in colour_failed and self.settings.depth_when_colour_fails
+                use_depth = (n in colour_failed and self.settings.depth_when_colour_fails) or (n in blobs and self.settings.depth_for_depth_objects)
                 say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}" + (" (RGB-D)" * use_depth))
                 r.method = "global" if global_search else "detection"
                 try:
