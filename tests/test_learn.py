@@ -112,3 +112,20 @@ def test_the_report_section_gives_f1_per_object_and_the_new_objects_pose_before_
     assert stages.rows[-1][1] == 90.0
     point, lo, hi = paired_auc_difference(doc["poses"]["before"], doc["poses"]["after"])
     assert point == pytest.approx(0.6) and lo <= point <= hi
+
+
+def test_the_cli_passes_its_sizes_and_no_look_to_the_job(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    files = {n: cache / f"{n}.pt" for n in ("seg", "foam_brick", "mug")}
+    cache.mkdir(parents=True)
+    for f in files.values():
+        f.write_bytes(b"")
+    register(ModelSet(name="quick-synthetic+mug", profile="quick", segmentation=str(files["seg"]),
+                      autoencoders={n: str(files[n]) for n in ("foam_brick", "mug")}, codebook_step_deg=30.0, unsegmented=["mug"]), cache)
+    calls: list[str] = []
+    _recording(monkeypatch, calls)
+    out = CliRunner().invoke(app, ["learn", "mug", "--out", str(tmp_path / "job"), "--cache", str(cache), "--single", "1", "--no-look"])
+    assert out.exit_code == 0, out.output
+    assert calls == ["heldout", "collect", "finetune", "evaluate", "report"]
+    recorded = json.loads((tmp_path / "job" / "run.json").read_text())["settings"]["learn"]
+    assert recorded["learn_look"] is False and recorded["single_scenes"] == 1 and recorded["replay_share"] == 0.5

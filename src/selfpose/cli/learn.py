@@ -21,6 +21,8 @@ def learn(
     heldout: Annotated[int, typer.Option("--heldout", min=1, help="Held-out scenes (4 views each) the report scores before and after on.")] = 6,
     replay: Annotated[float, typer.Option("--replay", min=0.0, max=0.95,
                                           help="Share of fine-tuning's real images from the scenes the networks learnt from before (keeps the known objects' look).")] = 0.5,
+    look: Annotated[bool, typer.Option("--look/--no-look",
+                                       help="An untextured import (one plain colour): learn its colours from the labels before fine-tuning.")] = True,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the world and of the collection.")] = 0,
     profile: ProfileOption = "quick",
     models: ModelsOption = None,
@@ -39,7 +41,7 @@ def learn(
         prof = get_profile(profile)
         base = LearnSettings()
         settings = replace(base, single_scenes=single, clutter_scenes=clutter, heldout=replace(base.heldout, scenes=heldout),
-                           replay_share=replay, seed=seed)
+                           replay_share=replay, learn_look=look, seed=seed)
         job = LearnJob(out, SimulatedLearn.harness(), name, prof, parent=models, settings=settings, cache_dir=cache, say=typer.echo)
     except (ValueError, RegistryError) as e:
         raise UserError(str(e)) from e
