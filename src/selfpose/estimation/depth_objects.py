@@ -102,16 +102,17 @@ def unexplained_masks(names: Sequence[str], above: np.ndarray, explained: np.nda
     ordered = sorted(names, key=lambda n: -diameters.get(n, 0.0))
     out = {}
 
-    def _big_enough(name: str, blob: np.ndarray, area: int) -> bool:
+    def _big_enough(name: str, b: int) -> bool:
         if min_alternative_share <= 0 or depth is None or focal_px is None or not smallest_face_m2 or name not in smallest_face_m2:
             return True
-        z = depth[blob & (depth > 0)]
+        area = stats[b, cv2.CC_STAT_AREA]
+        z = depth[(labels == b) & (depth > 0)]
         if not len(z):
             return False
         return area >= min_alternative_share * focal_px**2 * smallest_face_m2[name] / float(np.median(z)) ** 2
 
     for n, own in zip(ordered, blobs):
-        others = [b for b in blobs if b != own and _big_enough(n, labels == b, stats[b, cv2.CC_STAT_AREA])]
+        others = [b for b in blobs if b != own and _big_enough(n, b)]
         out[n] = [labels == b for b in [own, *others][: max(1, alternatives)]]
     return out
 

@@ -81,21 +81,17 @@ def object_sheet(model: ObjectModel, view_size: int = 256, azimuths_deg: Sequenc
     draw.text((8, 34), facts, fill=(60, 60, 60), font=_font(13))
     renderer = Renderer()
     try:
-        for row, material in enumerate(("catalog", "physical")):
-            y = title_h + row * view_size
-            draw.text((8, y + view_size // 2 - 8), material, fill="black", font=_font(15))
-            for col, rgb in enumerate(render_views(model, azimuths_deg, size=view_size, material=material, renderer=renderer)):
-                sheet.paste(Image.fromarray(rgb), (label_w + col * view_size, y))
+        rows = [(material, model, material) for material in ("catalog", "physical")]
+        sheet.paste(looks_sheet(rows, view_size, azimuths_deg, renderer=renderer, label_w=label_w), (0, title_h))
     finally:
         renderer.release()
     return sheet
 
 
 def looks_sheet(rows: Sequence[tuple[str, ObjectModel, str]], view_size: int = 192, azimuths_deg: Sequence[float] = (30, 120, 210, 300),
-                renderer=None) -> Image.Image:
+                renderer=None, label_w: int = 110) -> Image.Image:
     """One row per (label, model, material) of ``rows``, each rendered from ``azimuths_deg``: an object's looks side by side."""
     n = len(azimuths_deg)
-    label_w = 110
     sheet = Image.new("RGB", (label_w + n * view_size, len(rows) * view_size), "white")
     draw = ImageDraw.Draw(sheet)
     for row, (label, model, material) in enumerate(rows):
