@@ -190,6 +190,28 @@ def test_smoothing_keeps_distributions_normalised_and_wraps_azimuth():
     torch.testing.assert_close(s[1], d[1])
 
 
+def test_resampling_blurs_each_parent_once_and_its_copies_share_the_result():
+    """The blur is per distribution, so blurring a parent once gives exactly what blurring each of its copies does."""
+    import torch
+
+    f = PoseRBPF.__new__(PoseRBPF)  # only the resampling's state
+    f.settings, f.grid = FilterSettings(rotation_blur_passes=1, seed=4), GRID
+    f.rng = np.random.default_rng(4)
+    gen = torch.Generator().manual_seed(4)
+    f.rotations = torch.rand(40, GRID.size, generator=gen)
+    f.rotations /= f.rotations.sum(1, keepdim=True)
+    f.uvz = np.column_stack([np.arange(40.0), np.arange(40.0), np.full(40, 0.5)])
+    w = np.random.default_rng(4).random(40) ** 6
+    f.weights = w / w.sum()
+    before = f.rotations.clone()
+    rng_state = np.random.default_rng(4)
+    idx = np.minimum(np.searchsorted(np.cumsum(f.weights), (rng_state.random() + np.arange(40)) / 40), 39)
+    f._resample()
+    assert len(np.unique(idx)) < 40  # some particles have copies
+    np.testing.assert_array_equal(f._copies, idx)
+    assert torch.equal(f.rotations, smooth_rotations(before[torch.from_numpy(idx)], GRID.shape, 1))
+
+
 # -- the initialization loop -------------------------------------------------------------------
 
 
@@ -404,7 +426,7 @@ def test_a_tracked_sweep_keeps_both_objects_within_2_cm(renderer, objects, perce
         if not carried_first:
             assert out.times["filter"] > 0 and out.times["motion"] > 0
         else:  # no filter step only where the carried pose passed (and was not challenged)
-            assert all(n in out.carried and out.poses[n].accepted for n in names if out.poses[n].T_filter is None)
+            assert all(n in out.carried and out.poses[n].verdict.shape for n in names if out.poses[n].T_filter is None)
     assert saved >= 4  # most frames verified for both objects
 
 
@@ -488,10 +510,52 @@ def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fai
         out = tracker.update(rgb, depth, K, camera(4.0 * i))
         for n, p in out.poses.items():
             stepped[n].append(p.T_filter is not None)
-            if p.T_filter is None:  # no filter step: the carried pose passed first and stays
-                assert n in out.carried and p.accepted and kept_before[n] + 1 < tracker.settings.challenge_every
+            if p.T_filter is None:  # no filter step: the carried pose passed first (at least its shape check) and stays
+                assert n in out.carried and p.verdict.shape and kept_before[n] + 1 < tracker.settings.challenge_every
     # the box's verified pose is carried again: its filter is skipped, but challenged every 4th frame in a row
     assert stepped["cracker_box"].count(False) >= 4 and any(stepped["cracker_box"][k] for k in range(3, 8))
+
+
+def test_a_pose_confirmed_by_depth_alone_holds_its_object_without_the_filter_or_re_initialization(renderer, objects, perception, monkeypatch):
+    """The box's colour fails at every pose (as a product update's does) while its shape passes: its carried pose holds it.
+
+    With ``shape_holds`` (the default) the box keeps its carried pose without a filter step
+    on the frames it is not challenged and is never re-initialized; without it the filter
+    steps every frame and the box, failing the gate, is re-initialized after ``lost_after`` frames.
+    """
+    import selfpose.estimation.verifier as verifier
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
+    box_net = perception.autoencoders["cracker_box"]
+    evaluate = verifier.evaluate_pose
+
+    def colour_fails_for_the_box(*args, **kwargs):
+        v = evaluate(*args, **kwargs)
+        if args[8] is box_net and v.accepted:
+            return Verdict(False, 0.2, v.depth_error_m, v.points, "similarity 0.20 < 0.5", v.agreement, v.shape)
+        return v
+
+    monkeypatch.setattr(verifier, "evaluate_pose", colour_fails_for_the_box)
+    runs = {}
+    for holds in (True, False):
+        tracker = PoseTracker(init, TrackSettings(particles=60, shape_holds=holds, reinit_attempts=1), seed=3)
+        tracker.start(start, K, camera(0.0))
+        stepped, reinitialized, shape = [], [], []
+        for i in range(1, 7):
+            rgb, depth, masks, truth = frame(camera(4.0 * i))
+            init.detector = _stub(perception, masks, depth)
+            out = tracker.update(rgb, depth, K, camera(4.0 * i))
+            box = out.poses["cracker_box"]
+            stepped.append(box.T_filter is not None)
+            reinitialized.append("cracker_box" in out.reinitialized)
+            shape.append(box.verdict.shape and not box.accepted)
+        runs[holds] = stepped, reinitialized, shape
+    stepped, reinitialized, shape = runs[True]
+    assert all(shape)  # the shape check passed on every frame, the gate never
+    assert not any(reinitialized) and stepped.count(False) >= 4  # held: the filter only when it challenges
+    stepped, reinitialized, _ = runs[False]
+    assert all(stepped) and any(reinitialized)  # not held: the filter every frame, then lost and initialized again
 
 
 def test_the_better_candidate_rule_prefers_a_passed_pose_then_the_carried_one_within_the_margin():

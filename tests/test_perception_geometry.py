@@ -174,3 +174,25 @@ def test_full_resolution_labels_put_smooth_boundaries_where_the_probabilities_cr
     first = [int(np.argmax(row == 1)) for row in labels[4:28]]
     steps = np.diff(first)
     assert (steps >= 0).all() and steps.max() <= 2 and len(set(first)) >= 15  # nearest-neighbour: 6
+
+
+@pytest.mark.parametrize("step", [1.0, 0.5])
+def test_the_ray_accumulator_counts_each_ray_once_per_cell(step):
+    """Against a count by sets: every ray adds 1 to each cell it samples, however many of its samples fall there."""
+    from selfpose.perception.hough import _accumulate
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 30, (60, 2))
+    angle = rng.uniform(0, 2 * np.pi, 60)
+    dirs = np.column_stack([np.cos(angle), np.sin(angle)])
+    h, w, max_len = 24, 32, 40.0
+    expected = np.zeros((h, w))
+    for p, d in zip(pts, dirs):
+        cells = set()
+        for t in np.arange(step, max_len, step):
+            u, v = np.rint(p + d * t).astype(int)
+            if 0 <= u < w and 0 <= v < h:
+                cells.add((v, u))
+        for v, u in cells:
+            expected[v, u] += 1
+    np.testing.assert_array_equal(_accumulate(pts, dirs, (h, w), max_len, step), expected)

@@ -115,7 +115,7 @@ class PoseRBPF:
         self.rotations = torch.zeros(0, self.grid.size)
         self.weights = np.zeros(0)
         self.last_score = 0.0
-        self._copies: np.ndarray | None = None  # after an unblurred resampling: each particle's parent index
+        self._copies: np.ndarray | None = None  # after resampling: each particle's parent index (particles of one parent share their distribution)
 
     # -- initial particles ------------------------------------------------------------------------
 
@@ -196,10 +196,9 @@ class PoseRBPF:
         if self._copies is not None:
             parents, first, rows = np.unique(self._copies, return_index=True, return_inverse=True)
             moved = smooth_rotations(shift.apply(self.rotations[torch.from_numpy(first)]), self.grid.shape, passes, side)
-            self.rotations = moved[torch.from_numpy(rows)]
+            self.rotations = moved[torch.from_numpy(rows)]  # the copies still share their (moved) distribution
         else:
             self.rotations = smooth_rotations(shift.apply(self.rotations), self.grid.shape, passes, side)
-        self._copies = None
         t_new = t_old @ dR.T + dt + self.rng.normal(0.0, translation_noise_m, t_old.shape)
         z = np.maximum(t_new[:, 2], 0.05)
         uv = (t_new @ K.T)[:, :2] / z[:, None]
@@ -279,7 +278,7 @@ class PoseRBPF:
             d = cam.crop_many(depth, K, self.uvz, nearest=True)
             m = (d > 0) & (np.abs(d - self.uvz[:, 2, None, None]) < 0.6 * self.diameter)
         rois = cam.crop_many(rgb, K, self.uvz)
-        rois[~m] = 0
+        rois *= m[..., None]  # 0 outside the mask (a product: boolean indexing is slower)
         return rois, m
 
     def _encode(self, rois: np.ndarray) -> torch.Tensor:
@@ -370,11 +369,13 @@ class PoseRBPF:
         idx = np.minimum(np.searchsorted(np.cumsum(self.weights), positions), n - 1)
         self.uvz = self.uvz[idx] + np.column_stack([self.rng.normal(0, s.uv_noise_px, (n, 2)), self.rng.normal(0, s.z_noise_m, n)])
         self.uvz[:, 2] = np.maximum(self.uvz[:, 2], 0.05)
-        rot = self.rotations[torch.from_numpy(idx)]
-        self.rotations = smooth_rotations(rot, self.grid.shape, s.rotation_blur_passes)
+        # particles with one parent share one distribution: it is blurred once (the blur is per row), and the
+        # motion update works on the parents only
+        parents, rows = np.unique(idx, return_inverse=True)
+        blurred = smooth_rotations(self.rotations[torch.from_numpy(parents)], self.grid.shape, s.rotation_blur_passes)
+        self.rotations = blurred[torch.from_numpy(rows)]
         self.weights = np.full(n, 1.0 / n)
-        # unblurred, particles with one parent share one distribution: the motion update works on the parents only
-        self._copies = idx if s.rotation_blur_passes == 0 else None
+        self._copies = idx
 
 
 def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: int = 1, side: float = 0.25) -> torch.Tensor:

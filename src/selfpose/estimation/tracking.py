@@ -39,14 +39,20 @@ at a third of the cost (benchmarks/bench_tracking.py). Per frame it runs:
 - segmentation of the frame (one detector pass);
 - every carried pose rendered together, refined (one round: it was refined on an
   earlier frame) and gated;
-- for each object whose carried pose did not pass the gate and the shape check, or
-  passed ``challenge_every`` frames in a row: its motion update (caught up from the
-  frame its particles were last set in), its filter step, its pose refined and
-  gated beside the poses kept, and the rule between it and the carried pose;
-- re-initialization of the lost objects.
+- for each object whose carried pose did not pass (the gate and the shape check, or
+  the shape check alone: ``shape_holds``), or passed ``challenge_every`` frames in a
+  row: its motion update (caught up from the frame its particles were last set in),
+  its filter step, its pose refined and gated beside the poses kept, and the rule
+  between it and the carried pose;
+- re-initialization of the lost objects: those whose pose failed ``lost_after``
+  frames in a row (a pose that passed the shape check alone is not a failure).
 
 Skipped: the filter step of an object whose carried pose passed (its particles would
-start again around that pose anyway) and the motion update of its particles.
+start again around that pose anyway) and the motion update of its particles. An object
+whose look differs from its model (a product update) fails colour at every pose; its
+pose confirmed by depth holds it, so it neither runs the filter every frame nor is
+re-initialized every few frames (benchmarks/bench_tracking.py: the median update
+0.37 → 0.20 s, the mean 1.18 → 0.38 s, the poses as before).
 
 Judged alone, a frame is worth saving when every object's pose passed the gate
 (:attr:`TrackedFrame.all_accepted`); the collection loop fuses the frames of a
@@ -92,6 +98,7 @@ class TrackSettings:
     carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
     challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
     carried_refine_rounds: int | None = 1  # carried_first: refinement rounds of the carried poses, refined on an earlier frame (None: the verifier's 2)
+    shape_holds: bool = True  # carried_first: a pose the shape check alone passed (colour failed) holds its object: kept without the filter as a verified one is, and not a failure toward re-initialization
 
 
 @dataclass
@@ -262,7 +269,7 @@ class PoseTracker:
         if carried:
             init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds)
         challenge = s.challenge_every
-        kept = {n: c for n, c in carried.items() if c.verdict.rank == 3 and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
+        kept = {n: c for n, c in carried.items() if self._holds(n, c.verdict) and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
         out.times["verification"] = time.perf_counter() - t0
 
         rest = [n for n in names if n not in kept]
@@ -301,6 +308,11 @@ class PoseTracker:
                 tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
         out.times["verification"] += time.perf_counter() - t0
         return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
+
+    def _holds(self, name: str, verdict: Verdict) -> bool:
+        """carried_first: whether a carried pose's verdict keeps it without the filter: the gate and the shape check passed, or
+        (``shape_holds``) the shape check alone."""
+        return verdict.rank == 3 or (self.settings.shape_holds and verdict.shape)
 
     def _catch_up(self, tr: Track, K, T_base_cam: np.ndarray) -> None:
         """Bring a filter skipped since its carried pose last won up to this frame: particles around that pose, then one motion update."""
@@ -346,9 +358,11 @@ class PoseTracker:
 
     def _finish(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, T_base_cam, hints, support) -> TrackedFrame:
         """Update each track from its result, re-initialize the lost objects, return the frame."""
+        s = self.settings
+        held = s.carried_first and s.shape_holds  # a pose confirmed by depth alone is not lost
         for n, tr in self.tracks.items():
             tr.pose = results[n]
-            tr.failures = 0 if results[n].accepted else tr.failures + 1
+            tr.failures = 0 if results[n].accepted or (held and results[n].verdict.shape) else tr.failures + 1
             if results[n].verdict.rank == 3:
                 tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
             if results[n].verdict.shape:

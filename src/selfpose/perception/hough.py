@@ -54,7 +54,9 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         # Each ray counts once per cell even when two samples fall into it.
         cells = np.where(ok, v * w + u, -1)
-        cells = np.sort(cells, axis=1)
+        if 2 * step <= np.sqrt(2):  # samples two apart may share a cell: sort to find the repeats
+            cells = np.sort(cells, axis=1)
+        # else only consecutive samples can share a cell (a cell's diagonal is √2 px), so no sort is needed
         first = np.ones_like(cells, dtype=bool)
         first[:, 1:] = cells[:, 1:] != cells[:, :-1]
         keep = first & (cells >= 0)
