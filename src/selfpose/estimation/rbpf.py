@@ -49,6 +49,11 @@ from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
 
 
+# RoIs per encoder call: a global step's 900 RoIs in one call took 0.50 s, in chunks of 150 0.35 s with the same
+# codes (64-px RoIs, Intel Xeon, 2 cores): the activations of smaller batches stay in the caches
+ENCODE_CHUNK = 150
+
+
 @dataclass(frozen=True)
 class FilterSettings:
     """PoseRBPF settings (paper and PoseRBPF defaults where they give one)."""
@@ -282,8 +287,10 @@ class PoseRBPF:
         return rois, m
 
     def _encode(self, rois: np.ndarray) -> torch.Tensor:
-        """Unit codes (N, D) float32 of RoIs (N, S, S, 3) uint8."""
-        x = roi_tensor(rois)
+        """Unit codes (N, D) float32 of RoIs (N, S, S, 3) uint8, ``ENCODE_CHUNK`` RoIs per call."""
+        return torch.cat([self._encode_chunk(roi_tensor(rois[i : i + ENCODE_CHUNK])) for i in range(0, len(rois), ENCODE_CHUNK)])
+
+    def _encode_chunk(self, x: torch.Tensor) -> torch.Tensor:
         if not self.settings.encoder_bf16:
             return self.net.encode(x)
         with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -390,16 +397,27 @@ def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: in
         return dist
     n = dist.shape[0]
     v = dist.reshape(n, *shape)
+    pair = torch.empty_like(v)  # lo + hi: the two neighbours along the axis, summed in place (no rolled copies)
+    out = torch.empty_like(v)
     for _ in range(passes):
         for axis, wrap in ((1, False), (2, True), (3, True)):
+            m = v.shape[axis]
+
+            def at(t, start, length, axis=axis):
+                return t.narrow(axis, start, length)
+
+            torch.add(at(v, 0, m - 2), at(v, 2, m - 2), out=at(pair, 1, m - 2))
             if wrap:
-                lo, hi = v.roll(1, axis), v.roll(-1, axis)
-            else:
-                lo = torch.cat([v.narrow(axis, 0, 1), v.narrow(axis, 0, v.shape[axis] - 1)], axis)
-                hi = torch.cat([v.narrow(axis, 1, v.shape[axis] - 1), v.narrow(axis, v.shape[axis] - 1, 1)], axis)
-            v = (1.0 - 2.0 * side) * v + side * (lo + hi)
-    out = v.reshape(n, -1)
-    return out / out.sum(1, keepdim=True).clamp_min(1e-30)
+                torch.add(at(v, m - 1, 1), at(v, 1, 1), out=at(pair, 0, 1))
+                torch.add(at(v, m - 2, 1), at(v, 0, 1), out=at(pair, m - 1, 1))
+            else:  # clamped: the edge cell is its own outer neighbour
+                torch.add(at(v, 0, 1), at(v, 1, 1), out=at(pair, 0, 1))
+                torch.add(at(v, m - 2, 1), at(v, m - 1, 1), out=at(pair, m - 1, 1))
+            torch.mul(v, 1.0 - 2.0 * side, out=out)
+            out.add_(pair.mul_(side))
+            v, out = out, (torch.empty_like(v) if v.data_ptr() == dist.data_ptr() else v)
+    flat = v.reshape(n, -1)
+    return flat / flat.sum(1, keepdim=True).clamp_min(1e-30)
 
 
 def blur_for_sigma(sigma_rad: float, step_rad: float) -> tuple[int, float]:
