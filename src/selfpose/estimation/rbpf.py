@@ -48,7 +48,6 @@ from selfpose.perception.depth_codebook import DepthCodebook
 from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_rotation, roi_tensor
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
 
-
 # RoIs per encoder call: a global step's 900 RoIs in one call took 0.50 s, in chunks of 150 0.35 s with the same
 # codes (64-px RoIs, Intel Xeon, 2 cores): the activations of smaller batches stay in the caches
 ENCODE_CHUNK = 150
