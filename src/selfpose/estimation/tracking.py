@@ -52,7 +52,7 @@ start again around that pose anyway) and the motion update of its particles. An 
 whose look differs from its model (a product update) fails colour at every pose; its
 pose confirmed by depth holds it, so it neither runs the filter every frame nor is
 re-initialized every few frames (benchmarks/bench_tracking.py: the median update
-0.37 → 0.20 s, the mean 1.18 → 0.38 s, the poses as before).
+0.40 → 0.19 s, the mean 1.21 → 0.36 s, the poses as before).
 
 Judged alone, a frame is worth saving when every object's pose passed the gate
 (:attr:`TrackedFrame.all_accepted`); the collection loop fuses the frames of a
