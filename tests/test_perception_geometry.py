@@ -178,7 +178,11 @@ def test_full_resolution_labels_put_smooth_boundaries_where_the_probabilities_cr
 
 @pytest.mark.parametrize("step", [1.0, 0.5])
 def test_the_ray_accumulator_counts_each_ray_once_per_cell(step):
-    """Against a count by sets: every ray adds 1 to each cell it samples, however many of its samples fall there."""
+    """Against a count by sets: every ray adds 1 to each cell it samples, however many of its samples fall there.
+
+    Some rays start outside the grid (v up to 30 on a grid 24 high) and some leave it early: sampled only as far as
+    they can reach a cell, they count as sampled to the end.
+    """
     from selfpose.perception.hough import _accumulate
 
     rng = np.random.default_rng(3)

@@ -42,13 +42,29 @@ class Detection:
 
 
 def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], max_len: float, step: float) -> np.ndarray:
-    """Count rays (N, 2)+(N, 2) crossing each pixel of an (H, W) grid, sampled every ``step`` px."""
+    """Count rays (N, 2)+(N, 2) crossing each pixel of an (H, W) grid, sampled every ``step`` px.
+
+    A ray is sampled only up to where it leaves the grid (the rays are taken in groups of
+    similar length): no sample beyond can fall on a cell, so the counts are those of
+    sampling every ray to ``max_len``.
+    """
     h, w = shape
     ts = np.arange(step, max_len, step)
     acc = np.zeros(h * w, np.float64)
-    chunk = max(1, 2_000_000 // max(len(ts), 1))
-    for s in range(0, len(points), chunk):
-        p = points[s : s + chunk, None, :] + dirs[s : s + chunk, None, :] * ts[None, :, None]
+    # how far each ray can run before it leaves the cells' span [-0.5, size - 0.5] on either axis (a margin for rounding)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exits = [np.where(d > 0, (size - 0.5 + 1e-6 - p) / d, np.where(d < 0, (-0.5 - 1e-6 - p) / d, np.inf))
+                 for p, d, size in ((points[:, 0], dirs[:, 0], w), (points[:, 1], dirs[:, 1], h))]
+    reach = np.minimum(*exits)
+    order = np.argsort(reach)
+    counts = np.minimum(np.searchsorted(ts, reach[order], side="right") + 1, len(ts))  # samples each ray needs, one to spare
+    group = 256
+    for s in range(0, len(order), group):
+        n_ts = int(counts[s : s + group].max()) if len(counts[s : s + group]) else 0
+        if n_ts == 0:
+            continue
+        rows = order[s : s + group]
+        p = points[rows, None, :] + dirs[rows, None, :] * ts[None, :n_ts, None]
         u = np.rint(p[..., 0]).astype(np.int64)
         v = np.rint(p[..., 1]).astype(np.int64)
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
