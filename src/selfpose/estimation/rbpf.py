@@ -397,24 +397,24 @@ def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: in
     n = dist.shape[0]
     v = dist.reshape(n, *shape)
     pair = torch.empty_like(v)  # lo + hi: the two neighbours along the axis, summed in place (no rolled copies)
-    out = torch.empty_like(v)
-    for _ in range(passes):
-        for axis, wrap in ((1, False), (2, True), (3, True)):
-            m = v.shape[axis]
+    buffers = (torch.empty_like(v), torch.empty_like(v))  # each blur writes into the one it does not read (never into ``dist``)
+    for k in range(3 * passes):
+        axis, wrap = ((1, False), (2, True), (3, True))[k % 3]
+        out = buffers[k % 2]
+        m = v.shape[axis]
 
-            def at(t, start, length, axis=axis):
-                return t.narrow(axis, start, length)
+        def at(t, start, length, axis=axis):
+            return t.narrow(axis, start, length)
 
-            torch.add(at(v, 0, m - 2), at(v, 2, m - 2), out=at(pair, 1, m - 2))
-            if wrap:
-                torch.add(at(v, m - 1, 1), at(v, 1, 1), out=at(pair, 0, 1))
-                torch.add(at(v, m - 2, 1), at(v, 0, 1), out=at(pair, m - 1, 1))
-            else:  # clamped: the edge cell is its own outer neighbour
-                torch.add(at(v, 0, 1), at(v, 1, 1), out=at(pair, 0, 1))
-                torch.add(at(v, m - 2, 1), at(v, m - 1, 1), out=at(pair, m - 1, 1))
-            torch.mul(v, 1.0 - 2.0 * side, out=out)
-            out.add_(pair.mul_(side))
-            v, out = out, (torch.empty_like(v) if v.data_ptr() == dist.data_ptr() else v)
+        torch.add(at(v, 0, m - 2), at(v, 2, m - 2), out=at(pair, 1, m - 2))
+        if wrap:
+            torch.add(at(v, m - 1, 1), at(v, 1, 1), out=at(pair, 0, 1))
+            torch.add(at(v, m - 2, 1), at(v, 0, 1), out=at(pair, m - 1, 1))
+        else:  # clamped: the edge cell is its own outer neighbour
+            torch.add(at(v, 0, 1), at(v, 1, 1), out=at(pair, 0, 1))
+            torch.add(at(v, m - 2, 1), at(v, m - 1, 1), out=at(pair, m - 1, 1))
+        torch.mul(v, 1.0 - 2.0 * side, out=out)
+        v = out.add_(pair.mul_(side))
     flat = v.reshape(n, -1)
     return flat / flat.sum(1, keepdim=True).clamp_min(1e-30)
 

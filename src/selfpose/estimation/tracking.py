@@ -269,7 +269,7 @@ class PoseTracker:
         if carried:
             init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds)
         challenge = s.challenge_every
-        kept = {n: c for n, c in carried.items() if self._holds(n, c.verdict) and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
+        kept = {n: c for n, c in carried.items() if self._holds(c.verdict) and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
         out.times["verification"] = time.perf_counter() - t0
 
         rest = [n for n in names if n not in kept]
@@ -309,9 +309,9 @@ class PoseTracker:
         out.times["verification"] += time.perf_counter() - t0
         return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
 
-    def _holds(self, name: str, verdict: Verdict) -> bool:
-        """carried_first: whether a carried pose's verdict keeps it without the filter: the gate and the shape check passed, or
-        (``shape_holds``) the shape check alone."""
+    def _holds(self, verdict: Verdict) -> bool:
+        """carried_first: whether a verdict holds its object (a carried pose kept without the filter, no failure toward
+        re-initialization): the gate and the shape check passed, or (``shape_holds``) the shape check alone."""
         return verdict.rank == 3 or (self.settings.shape_holds and verdict.shape)
 
     def _catch_up(self, tr: Track, K, T_base_cam: np.ndarray) -> None:
@@ -358,11 +358,10 @@ class PoseTracker:
 
     def _finish(self, out: TrackedFrame, results: dict[str, ObjectPose], rgb, depth, K, T_base_cam, hints, support) -> TrackedFrame:
         """Update each track from its result, re-initialize the lost objects, return the frame."""
-        s = self.settings
-        held = s.carried_first and s.shape_holds  # a pose confirmed by depth alone is not lost
         for n, tr in self.tracks.items():
             tr.pose = results[n]
-            tr.failures = 0 if results[n].accepted or (held and results[n].verdict.shape) else tr.failures + 1
+            held = results[n].accepted or (self.settings.carried_first and self._holds(results[n].verdict))  # a pose confirmed by depth alone is not lost
+            tr.failures = 0 if held else tr.failures + 1
             if results[n].verdict.rank == 3:
                 tr.T_base_obj = T_base_cam @ results[n].T_cam_obj
             if results[n].verdict.shape:

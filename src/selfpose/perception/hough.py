@@ -60,8 +60,8 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     counts = np.minimum(np.searchsorted(ts, reach[order], side="right") + 1, len(ts))  # samples each ray needs, one to spare
     group = 256
     for s in range(0, len(order), group):
-        n_ts = int(counts[s : s + group].max()) if len(counts[s : s + group]) else 0
-        if n_ts == 0:
+        n_ts = int(counts[s : s + group].max())
+        if n_ts == 0:  # no sample at all (max_len ≤ step)
             continue
         rows = order[s : s + group]
         p = points[rows, None, :] + dirs[rows, None, :] * ts[None, :n_ts, None]
