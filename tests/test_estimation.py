@@ -306,6 +306,41 @@ def test_degenerate_frames_give_failed_verdicts_or_one_line_errors(renderer, obj
     assert init(rgb, depth, K, []) == []
 
 
+def test_filter_runs_answer_a_repeated_run_with_the_same_pose_and_its_seconds(renderer, objects, perception):
+    """Shared runs: a global search is the same whatever ``particles`` says; the same request again runs no filter at all."""
+    from selfpose.estimation.initialization import FilterRuns, InitSettings, PoseInitializer
+
+    T_box = _pose(TRUE["cracker_box"][:3, :3], [0.06, 0.0, 0.6])
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.06, 0.02, 0.5])
+    rgb, depth, (m_box, _) = _frame(renderer, [(objects["cracker_box"][0], T_box), (objects["tomato_soup_can"][0], T_can)])  # the can not detected
+    runs = FilterRuns(perception)
+
+    def initialize(particles, shared):
+        f = FilterSettings(particles=particles, steps=3, seed=2, global_particles=200, global_steps=3)
+        init = PoseInitializer(perception, InitSettings(filter=f, max_attempts=2), renderer=renderer, runs=shared)
+        init.detector = _stub(perception, {"cracker_box": m_box}, depth)
+        return init(rgb, depth, K, ["cracker_box", "tomato_soup_can"])
+
+    box, can = initialize(120, runs)
+    assert can.method == "global" and can.T_cam_obj is not None and len(runs) == box.attempts + can.attempts and runs.answered == 0
+    fewer_box, fewer_can = initialize(60, runs)  # the box's runs are new, the can's global ones answered
+    assert runs.answered == can.attempts and len(runs) == box.attempts + can.attempts + fewer_box.attempts
+    np.testing.assert_array_equal(fewer_can.T_cam_obj, can.T_cam_obj)
+    assert fewer_can.times["filter"] == can.times["filter"] > 0  # the seconds the runs took when they ran
+    alone_box, alone_can = initialize(60, None)  # the same request without shared runs: the same poses
+    np.testing.assert_array_equal(alone_can.T_cam_obj, can.T_cam_obj)
+    np.testing.assert_array_equal(alone_box.T_cam_obj, fewer_box.T_cam_obj)
+    before = runs.answered
+    again_box, again_can = initialize(120, runs)
+    assert runs.answered == before + again_box.attempts + again_can.attempts
+    for a, b in ((again_box, box), (again_can, can)):
+        np.testing.assert_array_equal(a.T_cam_obj, b.T_cam_obj)
+        assert a.verdict.reason == b.verdict.reason and a.times["filter"] == b.times["filter"]
+    other = replace(perception, autoencoders=dict(perception.autoencoders))
+    with pytest.raises(ValueError, match="another set of networks"):
+        PoseInitializer(other, renderer=renderer, runs=runs)
+
+
 def test_intersection_share_sees_two_objects_in_one_place():
     from selfpose.estimation.evaluation import interior_points, intersection_share
 

@@ -28,6 +28,7 @@ and the time spent per stage.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -38,7 +39,7 @@ from selfpose.estimation.depth_objects import above_plane, fit_plane, unexplaine
 from selfpose.estimation.evaluation import GateSettings, Verdict
 from selfpose.estimation.pose import STAGES, ObjectPose
 
-__all__ = ["STAGES", "InitSettings", "ObjectPose", "PoseInitializer", "above_plane", "check_request"]
+__all__ = ["STAGES", "FilterRuns", "InitSettings", "ObjectPose", "PoseInitializer", "above_plane", "check_request"]
 from selfpose.estimation.rbpf import FilterSettings, PoseRBPF, with_depth
 from selfpose.estimation.refine import RefineSettings
 from selfpose.estimation.verifier import PoseVerifier
@@ -64,12 +65,66 @@ class InitSettings:
     depth_for_depth_objects: bool = True  # such an object (its look unknown to colour) runs the RGB-D filter from its first attempt
 
 
-class PoseInitializer:
-    """Pose initialization with a fixed set of perception networks; call it on frames."""
+class FilterRuns:
+    """The filter runs of one set of networks, by their inputs: a run asked for again is answered from here.
 
-    def __init__(self, perception: PerceptionModels, settings: InitSettings = InitSettings(), *, renderer=None, cache_dir=None):
+    A run of PoseRBPF is a function of its inputs: the frame, the object, its mask
+    and detection (or global search's candidate pixels), the filter's settings and
+    its seed. Experiments that initialize the same held-out images again (the pose
+    figure's particle axis, whose global initializations never depend on it; the RGB
+    filter's attempts that switch to RGB-D; the gallery's images) are handed these
+    runs instead of repeating them, and get the same poses. Each run keeps the
+    seconds it took, which the answered attempt reports as its time.
+    Hand one to :class:`PoseInitializer` (``runs=``) built on the same ``perception``.
+    """
+
+    def __init__(self, perception: PerceptionModels):
+        self.perception = perception
+        self._runs: dict[tuple, tuple[np.ndarray, float, float]] = {}
+        self.answered = 0  # runs answered from here (not run again)
+
+    def __len__(self) -> int:
+        return len(self._runs)
+
+    def run(self, key: tuple, work: Callable[[], tuple[np.ndarray, float]]) -> tuple[np.ndarray, float, float]:
+        """(T_cam_obj, score, seconds) of the run ``key`` names, done by ``work`` the first time."""
+        if key in self._runs:
+            self.answered += 1
+        else:
+            t0 = time.perf_counter()
+            T, score = work()
+            self._runs[key] = (T, score, time.perf_counter() - t0)
+        T, score, seconds = self._runs[key]
+        return T.copy(), score, seconds
+
+
+def _digest(*arrays) -> str:
+    """A digest of arrays' shapes, types and bytes (None stands for itself)."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        if a is None:
+            h.update(b"none")
+        else:
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.shape}{a.dtype}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
+class PoseInitializer:
+    """Pose initialization with a fixed set of perception networks; call it on frames.
+
+    ``runs``: a :class:`FilterRuns` of the same networks that answers filter runs
+    already done (experiments on the same images); None: every run is done here.
+    """
+
+    def __init__(self, perception: PerceptionModels, settings: InitSettings = InitSettings(), *, renderer=None, cache_dir=None,
+                 runs: FilterRuns | None = None):
         from selfpose.render.renderer import Renderer
 
+        if runs is not None and runs.perception is not perception:
+            raise ValueError("the filter runs handed in belong to another set of networks")
+        self.runs = runs
         self.perception = perception
         self.detector = ObjectDetector(perception.segmentation, perception.classes, perception.image_size)
         self._own_renderer = renderer is None
@@ -202,12 +257,13 @@ class PoseInitializer:
                 say(n, f"attempt {r.attempts}: {'global initialization' if global_search else 'particles around the detection'}" + (" (RGB-D)" * use_depth))
                 r.method = "global" if global_search else "detection"
                 try:
-                    r.T_cam_obj, r.filter_score = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts, present=[*names, *others],
-                                                                   use_depth=use_depth, above=above)
+                    r.T_cam_obj, r.filter_score, seconds = self._run_filter(n, rgb, depth, K, det, mask, seg, global_search, seed=r.attempts,
+                                                                            present=[*names, *others], use_depth=use_depth, above=above)
                     r.T_filter = r.T_cam_obj
+                    r.times["filter"] += seconds
                 except ValueError as e:  # no pixel to place particles on
                     r.T_cam_obj, r.verdict = None, Verdict.failed(str(e))
-                r.times["filter"] += time.perf_counter() - t0
+                    r.times["filter"] += time.perf_counter() - t0
             self.verifier.verify(pending, results, rgb, depth, K, masks, support)
             for n in pending:
                 r = results[n]
@@ -282,9 +338,10 @@ class PoseInitializer:
         return None, (cls if cls.sum() >= self.settings.min_class_pixels else None)
 
     def _run_filter(self, name, rgb, depth, K, det, mask, seg, global_search: bool, seed: int, present: Sequence[str] = (), use_depth: bool = False,
-                    above: np.ndarray | None = None):
-        s = with_depth(self.settings.filter) if use_depth else self.settings.filter
-        f = self.make_filter(name, seed=self.settings.filter.seed * 1000 + seed, settings=s)
+                    above: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        """(T_cam_obj, the filter's score, seconds) of one attempt's filter run (answered by :attr:`runs` where it holds the same run)."""
+        t0 = time.perf_counter()
+        s = replace(with_depth(self.settings.filter) if use_depth else self.settings.filter, seed=self.settings.filter.seed * 1000 + seed)
         if global_search:
             if mask is not None:
                 candidates = mask
@@ -298,13 +355,28 @@ class PoseInitializer:
                 candidates = ~claimed
                 if above is not None and (candidates & above).any():  # and, where the table is known, above it
                     candidates = candidates & above
-            f.init_global(depth, candidates)
-            est = f.run(rgb, depth, K, mask, steps=s.global_steps)
+
+            def work():
+                f = self.make_filter(name, seed=s.seed, settings=s)
+                f.init_global(depth, candidates)
+                est = f.run(rgb, depth, K, mask, steps=s.global_steps)
+                return est.T_cam_obj, est.score
+
+            key = (name, replace(s, particles=0), "global", _digest(rgb, depth, K, mask, candidates))  # global search never uses ``particles``
         else:
             fallback = det.depth if np.isfinite(det.depth) and det.depth > 0 else float(np.median(depth[mask & (depth > 0)])) if (mask & (depth > 0)).any() else 0.5
-            f.init_around(det.center, np.where(mask, depth, 0.0), fallback)
-            est = f.run(rgb, depth, K, mask)
-        return est.T_cam_obj, est.score
+
+            def work():
+                f = self.make_filter(name, seed=s.seed, settings=s)
+                f.init_around(det.center, np.where(mask, depth, 0.0), fallback)
+                est = f.run(rgb, depth, K, mask)
+                return est.T_cam_obj, est.score
+
+            key = (name, s, "around", tuple(map(float, det.center)), float(fallback), _digest(rgb, depth, K, mask))
+        if self.runs is None:
+            T, score = work()
+            return T, score, time.perf_counter() - t0
+        return self.runs.run(key, work)
 
 def _better_attempt(new: Verdict, old: Verdict) -> bool:
     """Whether an attempt's verdict beats an earlier one's: passed over shape-only over failed; at the same rank the smaller depth error.

@@ -309,8 +309,12 @@ def example_figure(run_dir: Path, before, after, heldout: Path, labels: tuple[st
 
 
 def pose_gallery(run_dir: Path, before, after, heldout: Path, settings, count: int = 4, labels: tuple[str, str] = ("synthetic only", "fine-tuned"),
-                 renderer=None, cache_dir=None) -> Section:
-    """``count`` held-out images with the estimated poses' outlines (green: accepted by the gate, red: not), before and after fine-tuning."""
+                 renderer=None, cache_dir=None, images: list | None = None, runs: tuple | None = None) -> Section:
+    """``count`` held-out images with the estimated poses' outlines (green: accepted by the gate, red: not), before and after fine-tuning.
+
+    ``images``: the (scene, image id) pairs to pick from (default every held-out image); ``runs``: the two
+    sets' :class:`~selfpose.estimation.initialization.FilterRuns` (filter runs already done on these images).
+    """
     from PIL import Image as PILImage
 
     from selfpose.data.bop import object_names, read_image, read_scene_gt
@@ -319,14 +323,14 @@ def pose_gallery(run_dir: Path, before, after, heldout: Path, settings, count: i
     from selfpose.evaluate.heldout import heldout_images
 
     names = object_names(heldout)
-    images = heldout_images(heldout)
+    images = heldout_images(heldout) if images is None else list(images)
     picks = [images[int(i)] for i in np.linspace(0, len(images) - 1, min(count, len(images))).round()]
     gallery = []
     for k, (scene, image_id) in enumerate(picks):
         rgb, depth, K = read_image(scene, image_id)
         objects = [names[lab["obj_id"]] for lab in read_scene_gt(scene)[image_id] if names.get(lab["obj_id"]) in before.classes]
-        for label, perception in zip(labels, (before, after)):
-            with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
+        for label, perception, done in zip(labels, (before, after), runs or (None, None)):
+            with PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir, runs=done) as init:
                 results = init(rgb, depth, K, objects)
                 overlay = pose_overlay(rgb, K, results, perception.models, init.renderer)
             rel = f"gallery/{k}_{label.replace(' ', '_')}.png"

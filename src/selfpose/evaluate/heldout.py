@@ -172,7 +172,7 @@ class PoseScores:
 
 
 def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_dir=None, limit: int | None = None,
-                progress: Callable[[int, int], None] | None = None, estimator=None, only: Sequence[str] | None = None) -> PoseScores:
+                progress: Callable[[int, int], None] | None = None, estimator=None, only: Sequence[str] | None = None, runs=None) -> PoseScores:
     """Initialize every labelled object of every held-out image (``settings``: InitSettings) and score it against the truth.
 
     ``limit`` images are taken evenly spaced over the held-out scenes (:func:`spread`), so a short figure still sees every scene.
@@ -180,14 +180,15 @@ def score_poses(perception, root: str | Path, settings, *, renderer=None, cache_
     :class:`~selfpose.estimation.posecnn.PoseCNNEstimator`) replaces the particle
     filter's loop of ``settings``; it is closed at the end. ``only``: initialize and score just
     these objects (the particle filter's loop; the others on the table are named as present, so
-    their segmented pixels are explained).
+    their segmented pixels are explained). ``runs``: a :class:`~selfpose.estimation.initialization.FilterRuns`
+    of ``perception`` shared with other scorings of the same images (the same poses, without running a filter twice).
     """
     from selfpose.estimation.initialization import PoseInitializer
 
     names = object_names(root)
     images = spread(heldout_images(root), limit)
     scores = PoseScores()
-    with estimator if estimator is not None else PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir) as init:
+    with estimator if estimator is not None else PoseInitializer(perception, settings, renderer=renderer, cache_dir=cache_dir, runs=runs) as init:
         for i, (scene, image_id) in enumerate(images):
             labels = read_scene_gt(scene)[image_id]
             truth = {names[lab["obj_id"]]: lab["T_cam_obj"] for lab in labels if names.get(lab["obj_id"]) in perception.objects}

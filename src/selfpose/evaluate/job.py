@@ -70,6 +70,7 @@ class SimulatedRun:
     def __init__(self, job: MainJob, world_config: Callable[[int], WorldConfig] | None = None):
         self.job = job
         self.world_config = world_config or (lambda seed: WorldConfig(seed=seed))
+        self._filter_runs: dict[str, object] = {}
 
     @classmethod
     def harness(cls, world_config: Callable[[int], WorldConfig] | None = None) -> Callable[[MainJob], SimulatedRun]:
@@ -166,6 +167,14 @@ class SimulatedRun:
             figures=rounds,
         ))
 
+    def filter_runs(self, name: str):
+        """The filter runs a set did on the held-out images in this process (:class:`~selfpose.estimation.initialization.FilterRuns`), shared by its scorings."""
+        from selfpose.estimation.initialization import FilterRuns
+
+        if name not in self._filter_runs:
+            self._filter_runs[name] = FilterRuns(self.job.perception(name))
+        return self._filter_runs[name]
+
     def scores(self, name: str, rgbd: bool, particles: int | None = None):
         """Pose scores of a set on the held-out images (one filter), kept under ``<out>/scores/`` for the stages after."""
         from selfpose.estimation.initialization import InitSettings
@@ -177,7 +186,8 @@ class SimulatedRun:
         if path.is_file():
             return PoseScores([PoseRecord(**r) for r in json.loads(path.read_text())])
         settings = replace(base, filter=replace(base.filter, use_depth=rgbd, particles=n), refinement=True)
-        scores = score_poses(self.job.perception(name), self.job.heldout_root, settings, cache_dir=self.job.cache_dir, limit=self.job.settings.pose_images)
+        scores = score_poses(self.job.perception(name), self.job.heldout_root, settings, cache_dir=self.job.cache_dir, limit=self.job.settings.pose_images,
+                             runs=self.filter_runs(name))
         atomic_write_bytes(path, json.dumps([asdict(r) for r in scores.records]).encode())
         return scores
 
@@ -267,10 +277,14 @@ class SimulatedRun:
 
         from selfpose.estimation.initialization import InitSettings
         from selfpose.evaluate.experiments import pose_gallery
+        from selfpose.evaluate.heldout import heldout_images, spread
 
         settings = with_(InitSettings(), filter=with_(InitSettings().filter, use_depth=True))
-        pose_gallery(self.job.out, self.job.perception(f"{self.job.profile.name}-synthetic"), self.job.perception(self.job.round_set_name(self.job.settings.rounds)),
-                     self.job.heldout_root, settings, cache_dir=self.job.cache_dir)
+        names = (f"{self.job.profile.name}-synthetic", self.job.round_set_name(self.job.settings.rounds))
+        # from the images the pose figure scored: their filter runs are done (in this process) and the gallery shows them
+        scored = spread(heldout_images(self.job.heldout_root), self.job.settings.pose_images)
+        pose_gallery(self.job.out, *(self.job.perception(n) for n in names), self.job.heldout_root, settings, cache_dir=self.job.cache_dir,
+                     images=scored, runs=tuple(self.filter_runs(n) for n in names))
 
     def labels(self) -> None:
         from selfpose.evaluate.labels import labels_section
