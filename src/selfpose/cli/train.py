@@ -43,9 +43,13 @@ def _overridden(cfg, steps: int | None, precision: str | None):
     return cfg if steps is None else replace(cfg, steps=steps)
 
 
+ProcessesOption = Annotated[int | None, typer.Option("--processes", min=1, help="Train the networks side by side in this many processes (default: one per core; 1: one after another in this one).")]
+
+
 @app.command("perception")
 def perception(
     profile: ProfileOption = "quick",
+    processes: ProcessesOption = None,
     cache: CacheOption = None,
 ) -> None:
     """Everything perception needs, on synthetic images: segmentation, auto-encoders, codebooks; registered as <profile>-synthetic."""
@@ -54,7 +58,7 @@ def perception(
 
     prof = _profile(profile, None)
     catalog = Catalog(cache)
-    train_perception(prof, catalog, cache_dir=cache, progress=True)
+    train_perception(prof, catalog, cache_dir=cache, progress=True, workers=processes)
     typer.echo(f"model set {register_synthetic(prof, catalog, cache).name} (`selfpose models list`)")
 
 
@@ -65,6 +69,7 @@ def finetune(
     profile: ProfileOption = "quick",
     parent: Annotated[str | None, typer.Option("--parent", help="Model set to continue from (default: <profile>-synthetic).")] = None,
     share: Annotated[float, typer.Option("--share", help="Share of the datasets' scenes to learn from (0–1], nested by seed.")] = 1.0,
+    processes: ProcessesOption = None,
     cache: CacheOption = None,
 ) -> None:
     """Fine-tune a model set's networks on self-labelled data mixed with synthetic data; register the result."""
@@ -86,7 +91,7 @@ def finetune(
         raise UserError(f"no finished scenes in {', '.join(map(str, datasets))}")
     catalog = Catalog(cache)
     models = set_models(base, catalog)
-    child = finetune_perception(base, prof, models, scenes, name, cache_dir=cache, progress=True)
+    child = finetune_perception(base, prof, models, scenes, name, cache_dir=cache, progress=True, workers=processes)
     typer.echo(f"model set {child.name}: fine-tuned from {base.name} on {child.data['images']} images of {len(scenes)} scenes")
 
 

@@ -105,6 +105,12 @@ def load_autoencoder(path: str | Path, expect_meta: dict | None = None) -> tuple
     return net, {**ckpt.meta, "provenance": ckpt.provenance}
 
 
+def autoencoder_codebook(model: ObjectModel, path: str | Path, step_deg: float, *, cache_dir=None, renderer=None, progress: bool = False):
+    """The codebook of the auto-encoder checkpoint ``path`` (built once, then cached as :func:`load_models` finds it)."""
+    net, meta = load_autoencoder(path)
+    return cached_codebook(model, net, RotationGrid(step_deg), float(meta["render_depth"]), cache_dir=cache_dir, renderer=renderer, progress=progress)
+
+
 def load_models(
     segmentation: str | Path,
     autoencoders: Mapping[str, str | Path],

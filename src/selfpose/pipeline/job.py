@@ -162,7 +162,7 @@ class MainJob:
 
     def __init__(self, out: str | Path, harness: Callable[[MainJob], Harness], profile: str | Profile = "quick", *,
                  settings: RunSettings | None = None, cache_dir=None, say: Callable[[str], None] = print, progress: bool = True,
-                 stop_after: str | None = None, workers: int | None = None):
+                 stop_after: str | None = None, workers: int | None = None, train_workers: int | None = None):
         from selfpose.objects.catalog import Catalog
         from selfpose.train.profiles import get_profile
 
@@ -175,6 +175,7 @@ class MainJob:
         self.progress = progress
         self.stop_after = stop_after  # a stage name: stop once it is done (tests of resuming)
         self.workers = workers  # collection over this many cells on Ray (None: in this process)
+        self.train_workers = train_workers  # networks trained side by side in this many processes (None: one per core; selfpose.train.side_by_side)
         self.state = RunState.open(self.out, self.profile.name, self.settings)
         self.catalog = Catalog(cache_dir)
         self._perception: dict[str, object] = {}
@@ -299,7 +300,7 @@ class MainJob:
     def _synthetic(self) -> None:
         from selfpose.train.perception import train_perception
 
-        train_perception(self.profile, self.catalog, cache_dir=self.cache_dir, progress=self.progress)
+        train_perception(self.profile, self.catalog, cache_dir=self.cache_dir, progress=self.progress, workers=self.train_workers)
 
     def _collect(self, r: int) -> None:
         from selfpose.collect.loop import CollectSettings, Curriculum
@@ -337,7 +338,8 @@ class MainJob:
         scenes = self.train_scenes(1.0, rounds=r)
         parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
         models = {n: self.catalog.get(n) for n in self.profile.objects}
-        finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress)
+        finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress,
+                            workers=self.train_workers)
 
     def _splits(self) -> None:
         from selfpose.train.finetune import finetune_perception
@@ -347,7 +349,8 @@ class MainJob:
         models = {n: self.catalog.get(n) for n in self.profile.objects}
         for share, name in self.share_sets().items():
             if 0 < share < 1:
-                finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress)
+                finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress,
+                                    workers=self.train_workers)
 
     def _ablation(self) -> None:
         from selfpose.data.bop import dataset_scenes
@@ -360,4 +363,5 @@ class MainJob:
             return
         parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
         models = {n: self.catalog.get(n) for n in self.profile.objects}
-        finetune_perception(parent, self.profile, models, scenes, self.ablation_set_name, cache_dir=self.cache_dir, progress=self.progress)
+        finetune_perception(parent, self.profile, models, scenes, self.ablation_set_name, cache_dir=self.cache_dir, progress=self.progress,
+                            workers=self.train_workers)

@@ -49,8 +49,9 @@ def train_autoencoder(
     resume: bool = True,
     progress: bool = True,
     renderer=None,
+    on_step=None,
 ) -> Path:
-    """Train (or resume, or reuse) ``model``'s auto-encoder; returns the checkpoint path."""
+    """Train (or resume, or reuse) ``model``'s auto-encoder; returns the checkpoint path (``on_step``: see :func:`~selfpose.train.loop.run_training`)."""
     meta = autoencoder_meta(model, cfg, seed)
     out_dir = Path(out_dir) if out_dir is not None else network_dir(cache_dir, f"{KIND}-{model.name}", meta)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -80,4 +81,5 @@ def train_autoencoder(
         renderer=renderer,
         prefetch=cfg.prefetch,
         provenance=synthetic_provenance(seed),
+        on_step=on_step,
     )

@@ -37,7 +37,7 @@ from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder, AutoencoderConfig, bootstrapped_l2
 from selfpose.perception.checkpoint import load_checkpoint, load_state
 from selfpose.perception.codebook import weights_hash
-from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND
+from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND, autoencoder_codebook
 from selfpose.perception.roi import RoiCamera, roi_rotation, roi_tensor
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss, with_added_classes
 from selfpose.train.loop import run_training
@@ -45,6 +45,7 @@ from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
 from selfpose.train.registry import ModelSet, register, segmentation_scenes
 from selfpose.train.segmentation import BACKGROUND_WEIGHT, batch_tensors
+from selfpose.train.side_by_side import TrainJob, train_side_by_side
 from selfpose.train.store import network_dir
 
 #: the synthetic stream of fine-tuning is another one than the parent's training saw
@@ -109,7 +110,7 @@ def mixed_scene_batches(models: list[ObjectModel], cfg: SegmentationTraining, se
 
 def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: SegmentationTraining, settings: FinetuneSettings, scenes: list[Path], *,
                           seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None,
-                          replay: list[Path] | None = None, replay_share: float = 0.5) -> Path:
+                          replay: list[Path] | None = None, replay_share: float = 0.5, on_step=None) -> Path:
     """Fine-tune the segmentation checkpoint ``parent`` on collected ``scenes`` mixed with synthetic ones; returns the new checkpoint.
 
     ``models`` are the parent's classes, in order, or those followed by new ones: the
@@ -156,7 +157,7 @@ def finetune_segmentation(parent: Path, models: list[ObjectModel], cfg: Segmenta
         batches=partial(mixed_scene_batches, models, cfg, settings, list(scenes), seed, replay=replay, replay_share=replay_share), loss=loss,
         title=f"fine-tune segmentation ({len(image_refs(scenes))} real images" + (f", {replayed['images']} replayed)" if replayed else ")"),
         progress=progress, precision=precision,
-        renderer=renderer, prefetch=cfg.prefetch, provenance=provenance,
+        renderer=renderer, prefetch=cfg.prefetch, provenance=provenance, on_step=on_step,
     )
 
 
@@ -219,7 +220,8 @@ class MixedRoiBatches:
 
 
 def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTraining, settings: FinetuneSettings, scenes: list[Path], *,
-                         seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None) -> tuple[Path, int]:
+                         seed: int = 0, cache_dir=None, out_dir: Path | None = None, progress: bool = True, renderer=None,
+                         on_step=None) -> tuple[Path, int]:
     """Fine-tune ``model``'s auto-encoder ``parent`` on its collected labels; returns (checkpoint, real pairs used).
 
     With no usable label of the object the parent is returned unchanged (0 pairs).
@@ -261,7 +263,7 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
             kind=AUTOENCODER_KIND, meta=meta, ckpt_path=ckpt_path, net=net, lr=settings.autoencoder_lr,
             steps=settings.autoencoder_steps, checkpoint_every=cfg.checkpoint_every, batches=lambda _renderer: batches, loss=loss,
             title=f"fine-tune auto-encoder {model.name} ({len(real)} real RoIs)", progress=progress, precision=precision, renderer=renderer,
-            provenance=_collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed),
+            provenance=_collected_provenance(parent_hash, list(scenes), len(image_refs(scenes)), settings, seed), on_step=on_step,
         )
         return path, len(real)
     finally:
@@ -273,22 +275,26 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
 
 def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
                         settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
-                        renderer=None) -> ModelSet:
+                        renderer=None, workers: int | None = 1) -> ModelSet:
     """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``.
 
     PoseCNN's rotation head is fine-tuned too where ``parent`` has one, beside the new segmentation network.
+    ``workers`` > 1 (None: one per core) fine-tunes the networks side by side (:mod:`selfpose.train.side_by_side`),
+    each new auto-encoder's codebook built in its worker; 1: one after another here.
     """
     if not scenes:
         raise ValueError("no collected scenes to fine-tune on")
     settings = settings or profile.finetune
     seed = profile.seed if seed is None else seed
     classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
-    seg = finetune_segmentation(Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, scenes,
-                                seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-    aes, pairs = {}, {}
-    for obj, path in parent.autoencoders.items():
-        aes[obj], pairs[obj] = finetune_autoencoder(Path(path), models[obj], profile.autoencoder, settings, scenes, seed=seed,
-                                                    cache_dir=cache_dir, progress=progress, renderer=renderer)
+    jobs = [TrainJob("fine-tune segmentation", settings.segmentation_steps,
+                     partial(_segmentation_job, Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, list(scenes), seed, cache_dir))]
+    jobs += [TrainJob(f"fine-tune auto-encoder {obj}", settings.autoencoder_steps,
+                      partial(_autoencoder_job, Path(path), models[obj], profile.autoencoder, settings, list(scenes), seed, cache_dir, parent.codebook_step_deg))
+             for obj, path in parent.autoencoders.items()]
+    seg, *done = train_side_by_side(jobs, workers=workers, progress=progress, renderer=renderer, title="fine-tune perception")
+    aes = {obj: path for obj, (path, _) in zip(parent.autoencoders, done)}
+    pairs = {obj: n for obj, (_, n) in zip(parent.autoencoders, done)}
     images = len(image_refs(scenes))
     entry = register(ModelSet(
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
@@ -302,6 +308,17 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
 
         entry = set_rotation_head(entry, profile, models, cache_dir=cache_dir, progress=progress, renderer=renderer)
     return entry
+
+
+def _segmentation_job(parent: Path, models, cfg, settings, scenes, seed, cache_dir, *, renderer, progress, on_step) -> Path:
+    return finetune_segmentation(parent, models, cfg, settings, scenes, seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer, on_step=on_step)
+
+
+def _autoencoder_job(parent: Path, model, cfg, settings, scenes, seed, cache_dir, step_deg: float, *, renderer, progress, on_step) -> tuple[Path, int]:
+    """The fine-tuned auto-encoder, then its codebook (cached: loading the set finds it), while this process holds the network."""
+    path, pairs = finetune_autoencoder(parent, model, cfg, settings, scenes, seed=seed, cache_dir=cache_dir, progress=progress, renderer=renderer, on_step=on_step)
+    autoencoder_codebook(model, path, step_deg, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    return path, pairs
 
 
 def learn_object(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, new: str, *,

@@ -48,6 +48,7 @@ def run_training(
     renderer=None,
     prefetch: bool = False,
     provenance: dict | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> Path:
     """Train ``net`` to ``steps`` steps with Adam; returns ``ckpt_path``.
 
@@ -59,7 +60,8 @@ def run_training(
     each step under autocast with the network in channels-last order; losses
     come back in float32). ``provenance`` (parent weights, data) is recorded in
     the checkpoint (:mod:`selfpose.perception.checkpoint`). The loss log is ``<kind>_log.jsonl`` and the curves
-    ``<kind>_loss.png`` beside the checkpoint.
+    ``<kind>_loss.png`` beside the checkpoint. ``on_step(step)`` is told the steps done every 10 steps and at the end
+    (a job's progress in another process, :mod:`selfpose.train.side_by_side`).
     """
     from tqdm import tqdm
 
@@ -97,6 +99,8 @@ def run_training(
             step += 1
             if step % 10 == 0 or step == steps:
                 log.log(step, **{k: v.item() for k, v in losses.items()})
+                if on_step is not None:
+                    on_step(step)
             bar.update(1)
             bar.set_postfix(loss=f"{total.item():.4f}")
             if step % checkpoint_every == 0:

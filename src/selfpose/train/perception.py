@@ -13,17 +13,20 @@ checkpoint files and loads them with :func:`selfpose.perception.models.load_mode
 from __future__ import annotations
 
 from dataclasses import asdict, replace
+from functools import partial
 from pathlib import Path
 
 from selfpose.objects.catalog import Catalog
 from selfpose.objects.model import ObjectModel
-from selfpose.perception.models import PerceptionModels, load_models
+from selfpose.perception.checkpoint import CheckpointError, load_checkpoint
+from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND, PerceptionModels, autoencoder_codebook, load_models
 from selfpose.train.autoencoder import autoencoder_meta, train_autoencoder
 from selfpose.train.loop import synthetic_provenance
 from selfpose.train.profiles import Profile
 from selfpose.train.registry import ModelSet, RegistryError, get_set, newest_set, register
 from selfpose.train.rotation_head import set_rotation_head
 from selfpose.train.segmentation import segmentation_meta, train_segmentation
+from selfpose.train.side_by_side import TrainJob, train_side_by_side
 from selfpose.train.store import network_dir
 
 
@@ -42,17 +45,19 @@ def autoencoder_checkpoint(profile: Profile, model: ObjectModel, cache_dir=None)
     return network_dir(cache_dir, f"autoencoder-{model.name}", meta) / "autoencoder.pt"
 
 
-def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = True, renderer=None) -> PerceptionModels:
-    """Train whatever of the profile's perception is not cached yet, then load it all."""
+def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = True, renderer=None, workers: int | None = 1) -> PerceptionModels:
+    """Train whatever of the profile's perception is not cached yet, then load it all.
+
+    ``workers`` > 1 (None: one per core) trains the segmentation network and the auto-encoders side by side
+    (:mod:`selfpose.train.side_by_side`), each auto-encoder's codebook built in its worker; 1: one after another here.
+    """
     from selfpose.render.renderer import Renderer
 
     models = profile_models(profile, catalog)
     own = renderer is None
     renderer = renderer or Renderer()
     try:
-        train_segmentation(models, profile.segmentation, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-        for model in models:
-            train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
+        train_side_by_side(perception_jobs(profile, models, cache_dir), workers=workers, progress=progress, renderer=renderer, title="train perception")
         perception = load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
         entry = register_synthetic(profile, catalog, cache_dir)
         if profile.rotation_head:  # PoseCNN's baseline head reads the segmentation network's features; it changes none of them
@@ -61,6 +66,36 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
     finally:
         if own:
             renderer.release()
+
+
+def perception_jobs(profile: Profile, models: list[ObjectModel], cache_dir=None) -> list[TrainJob]:
+    """The profile's trainings from synthetic images not done yet: its segmentation network, then one auto-encoder (and codebook) per object."""
+    jobs = []
+    if not _trained(segmentation_checkpoint(profile, models, cache_dir), SEGMENTATION_KIND, profile.segmentation.steps):
+        jobs.append(TrainJob(f"segmentation ({len(models)} objects)", profile.segmentation.steps, partial(_segmentation_job, models, profile, cache_dir)))
+    for m in models:
+        if not _trained(autoencoder_checkpoint(profile, m, cache_dir), AUTOENCODER_KIND, profile.autoencoder.steps):
+            jobs.append(TrainJob(f"auto-encoder {m.name}", profile.autoencoder.steps, partial(_autoencoder_job, m, profile, cache_dir)))
+    return jobs
+
+
+def _segmentation_job(models: list[ObjectModel], profile: Profile, cache_dir, *, renderer, progress: bool, on_step) -> Path:
+    return train_segmentation(models, profile.segmentation, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer, on_step=on_step)
+
+
+def _autoencoder_job(model: ObjectModel, profile: Profile, cache_dir, *, renderer, progress: bool, on_step) -> Path:
+    """The auto-encoder, then its codebook (cached: loading the set finds it), while this process holds the network."""
+    path = train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer, on_step=on_step)
+    autoencoder_codebook(model, path, profile.codebook.step_deg, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    return path
+
+
+def _trained(path: Path, kind: str, steps: int) -> bool:
+    """Whether the checkpoint at ``path`` is trained to ``steps`` already (nothing to start a worker for)."""
+    try:
+        return path.is_file() and load_checkpoint(path, kind).step >= steps
+    except CheckpointError:
+        return False  # another network's file: its training refuses it with the reason
 
 
 def load_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = False, renderer=None) -> PerceptionModels:
@@ -149,14 +184,8 @@ def added_set_name(parent: ModelSet, name: str) -> str:
 
 def object_networks(model: ObjectModel, profile: Profile, step_deg: float | None = None, *, cache_dir=None, progress: bool = True, renderer=None) -> Path:
     """``model``'s auto-encoder (trained here, or reused from the cache) and its codebook at ``step_deg`` (the profile's by default); the checkpoint."""
-    from selfpose.perception.codebook import cached_codebook
-    from selfpose.perception.models import load_autoencoder
-    from selfpose.perception.rotation_grid import RotationGrid
-
     ckpt = train_autoencoder(model, profile.autoencoder, seed=profile.seed, cache_dir=cache_dir, progress=progress, renderer=renderer)
-    net, _ = load_autoencoder(ckpt)
-    step = profile.codebook.step_deg if step_deg is None else step_deg
-    cached_codebook(model, net, RotationGrid(step), profile.autoencoder.render_depth, cache_dir=cache_dir, renderer=renderer, progress=progress)
+    autoencoder_codebook(model, ckpt, profile.codebook.step_deg if step_deg is None else step_deg, cache_dir=cache_dir, renderer=renderer, progress=progress)
     return Path(ckpt)
 
 

@@ -127,6 +127,7 @@ def train_segmentation(
     resume: bool = True,
     progress: bool = True,
     renderer=None,
+    on_step=None,
 ) -> Path:
     """Train (or resume, or reuse) the segmentation network of ``models``; returns the checkpoint path.
 
@@ -170,4 +171,5 @@ def train_segmentation(
         renderer=renderer,
         prefetch=cfg.prefetch,
         provenance=synthetic_provenance(seed),
+        on_step=on_step,
     )
