@@ -88,3 +88,16 @@ def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     x = (u - K[0, 2]) / K[0, 0] * depth
     y = (v - K[1, 2]) / K[1, 1] * depth
     return np.stack([x, y, depth], axis=-1)
+
+
+def mask_box(mask: np.ndarray) -> tuple[slice, slice]:
+    """The rows and columns (slices) of the smallest box holding every True pixel of ``mask`` (H, W) bool (empty slices where none is).
+
+    Per-pixel work that a mask confines (``mask & ...``) can run on ``array[box]`` instead of
+    the whole frame, with the same pixels in the same (row-major) order.
+    """
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if len(rows) == 0:
+        return slice(0, 0), slice(0, 0)
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selfpose.geometry import project
+from selfpose.geometry import mask_box, project
 from selfpose.perception.autoencoder import Autoencoder
 from selfpose.perception.codebook import encode_images
 from selfpose.perception.roi import RoiCamera
@@ -126,17 +126,19 @@ def evaluate_pose(
     u, v = project(K, t[None])[0]
     if not (0 <= u < w and 0 <= v < h):
         return Verdict.failed("the pose's centre is outside the image")
-    if not rendered_mask.any():
+    box = mask_box(rendered_mask)  # every depth term below lies within the rendered object: the same pixels, a fraction of the frame
+    d, rd, rm = depth[box], rendered_depth[box], rendered_mask[box]
+    if not rm.any():
         return Verdict.failed("the object at this pose is not visible (hidden or out of view)")
-    both = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0)
-    diff = np.abs(depth - rendered_depth)
+    both = predicted[box] & rm & (d > 0) & (rd > 0)
+    diff = np.abs(d - rd)
     points = int((both & (diff < settings.margin_m)).sum())
-    agreement = points / int(rendered_mask.sum())
-    over = both if settings.depth_error_over == "both" else rendered_mask & (depth > 0) & (rendered_depth > 0)
+    agreement = points / int(rm.sum())
+    over = both if settings.depth_error_over == "both" else rm & (d > 0) & (rd > 0)
     error = float(np.minimum(diff[over], settings.clip_m).mean()) if over.any() else float("nan")
     observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
     rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
-    shape = shape_check(depth, rendered_depth, rendered_mask, settings)
+    shape = shape_check(d, rd, rm, settings)
     if not observed.any():
         return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)", agreement, shape)
     codes = encode_images(net, np.stack([observed, rendered]))

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfpose.estimation.sdf import SignedDistanceField
-from selfpose.geometry import make_transform
+from selfpose.geometry import make_transform, mask_box
 from selfpose.rotations import rotvec_to_matrix
 
 
@@ -61,10 +61,13 @@ class RefineResult:
 
 
 def object_points(depth: np.ndarray, K: np.ndarray, predicted: np.ndarray, rendered_mask: np.ndarray, rendered_depth: np.ndarray, margin_m: float) -> np.ndarray:
-    """Camera-frame points (N, 3) metres of Ω_obj = predicted ∩ rendered ∩ {|D − D̄| < m}, valid depth only."""
-    omega = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0) & (np.abs(depth - rendered_depth) < margin_m)
+    """Camera-frame points (N, 3) metres of Ω_obj = predicted ∩ rendered ∩ {|D − D̄| < m}, valid depth only (in the image's row-major order)."""
+    rows, cols = box = mask_box(rendered_mask)  # Ω lies within the rendered object
+    d, rd = depth[box], rendered_depth[box]
+    omega = predicted[box] & rendered_mask[box] & (d > 0) & (rd > 0) & (np.abs(d - rd) < margin_m)
     v, u = np.nonzero(omega)
-    z = depth[v, u].astype(np.float64)
+    z = d[v, u].astype(np.float64)
+    v, u = v + rows.start, u + cols.start
     K = np.asarray(K, dtype=np.float64)
     return np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
 
@@ -75,8 +78,10 @@ def align_depth(T_cam_obj: np.ndarray, depth: np.ndarray, predicted: np.ndarray,
     Returns (T (4, 4), ratio): the translation is scaled by ``ratio`` = (z + Δ) / z; the
     rendered depth scales by about the same. Unchanged (ratio 1) where nothing overlaps.
     """
-    both = predicted & rendered_mask & (depth > 0) & (rendered_depth > 0)
-    diff = (depth - rendered_depth)[both]
+    box = mask_box(rendered_mask)  # the overlap lies within the rendered object
+    d, rd = depth[box], rendered_depth[box]
+    both = predicted[box] & rendered_mask[box] & (d > 0) & (rd > 0)
+    diff = (d - rd)[both]
     diff = diff[np.abs(diff) < max_m]
     T = np.asarray(T_cam_obj, dtype=np.float64).copy()
     if len(diff) < 10 or T[2, 3] <= 0:

@@ -29,10 +29,16 @@ def full_resolution_labels(probs: np.ndarray, size: tuple[int, int]) -> np.ndarr
     The probabilities are upsampled bilinearly before the argmax, so object
     boundaries are smooth at full resolution instead of blocks of the network's pixels.
     """
-    up = cv2.resize(np.ascontiguousarray(probs, dtype=np.float32), size, interpolation=cv2.INTER_LINEAR)
-    if up.ndim == 2:  # a single class channel comes back without its axis
-        up = up[..., None]
-    return up.argmax(-1).astype(np.int64)
+    planes = np.ascontiguousarray(np.moveaxis(np.asarray(probs, dtype=np.float32).reshape(*probs.shape[:2], -1), -1, 0))
+    # class by class, each plane upsampled alone (the same bilinear values as all at once) and compared with the best
+    # so far: the first class of the largest probability, as argmax gives, without argmax's strided pass over (H, W, C)
+    best = cv2.resize(planes[0], size, interpolation=cv2.INTER_LINEAR)
+    labels = np.zeros(best.shape, np.uint8 if len(planes) < 256 else np.int64)
+    for c in range(1, len(planes)):
+        up = cv2.resize(planes[c], size, interpolation=cv2.INTER_LINEAR)
+        np.copyto(labels, c, where=up > best)
+        np.maximum(best, up, out=best)
+    return labels.astype(np.int64)
 
 
 class ObjectDetector:
