@@ -200,3 +200,29 @@ def test_the_ray_accumulator_counts_each_ray_once_per_cell(step):
         for v, u in cells:
             expected[v, u] += 1
     np.testing.assert_array_equal(_accumulate(pts, dirs, (h, w), max_len, step), expected)
+
+
+def test_mask_box_holds_every_true_pixel_and_is_empty_for_an_empty_mask():
+    from selfpose.geometry import mask_box
+
+    mask = np.zeros((48, 64), bool)
+    mask[5, 7] = mask[20, 30] = mask[11, 60] = True
+    rows, cols = mask_box(mask)
+    assert (rows.start, rows.stop, cols.start, cols.stop) == (5, 21, 7, 61)
+    assert mask[rows, cols].sum() == mask.sum() and np.array_equal(np.argwhere(mask[rows, cols]) + [5, 7], np.argwhere(mask))
+    assert mask[mask_box(np.zeros((4, 4), bool))].size == 0
+
+
+def test_full_resolution_labels_are_the_argmax_of_the_upsampled_probabilities_ties_to_the_first_class():
+    import cv2
+
+    from selfpose.perception.detector import full_resolution_labels
+
+    rng = np.random.default_rng(3)
+    for classes in (1, 3, 6):
+        probs = rng.random((30, 40, classes)).astype(np.float32)
+        probs[5:9, 5:9] = 0.5  # every class equal: the first wins
+        up = cv2.resize(probs, (160, 120), interpolation=cv2.INTER_LINEAR).reshape(120, 160, classes)
+        labels = full_resolution_labels(probs, (160, 120))
+        assert labels.dtype == np.int64 and np.array_equal(labels, up.argmax(-1))
+        assert (labels[25:30, 25:30] == 0).all()
