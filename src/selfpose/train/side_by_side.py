@@ -52,8 +52,8 @@ def train_side_by_side(jobs: Sequence[TrainJob], *, workers: int | None = None, 
     """Run ``jobs`` over ``workers`` processes (None: :func:`side_by_side_workers`); their results in job order.
 
     With one worker (or one job) every job runs here, one after another, each with its own progress
-    bar, on ``renderer`` (None: one of its own). A job that fails stops the others (each saves its
-    checkpoint) and its error is raised here.
+    bar, on ``renderer`` (None: one of its own). When a job fails, the jobs not started yet are
+    cancelled, those running finish (their checkpoints saved), and its error is raised here.
     """
     from selfpose.render.renderer import Renderer
 
@@ -79,13 +79,16 @@ def train_side_by_side(jobs: Sequence[TrainJob], *, workers: int | None = None, 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start_worker, initargs=(threads, steps))
     try:
         futures = [pool.submit(_run_job, i, job) for i, job in enumerate(jobs)]
-        pending = set(futures)
+        pending, shown = set(futures), ""
         while pending:
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_EXCEPTION)
             _drain(steps, done, bar)
             for f in finished:
                 f.result()  # raises a job's error here
-            bar.set_postfix_str(", ".join(j.title for j, n, f in zip(jobs, done, futures) if n and not f.done()))
+            running = ", ".join(job.title for job, n, future in zip(jobs, done, futures) if n and not future.done())
+            if running != shown:
+                shown = running
+                bar.set_postfix_str(running, refresh=False)  # shown with the next step's update
         _drain(steps, done, bar)
         return [f.result() for f in futures]
     except BaseException:
