@@ -149,6 +149,29 @@ def test_instance_mask_follows_depth_not_draw_order(renderer):
     assert out.mask[2, 2] == 0 and out.depth[2, 2] == 0
 
 
+def test_depth_and_mask_alone_are_the_pixels_of_a_full_render(renderer):
+    """colour=False draws no colour, and the depth and mask of a colour render, pixel for pixel (textured, vertex-coloured, open meshes, occlusion)."""
+    K = intrinsics(200.0, 200.0, 39.5, 29.5)
+    size = (80, 60)
+    R = axis_angle([0.3, 1.0, 0.2], 0.7)
+    vertices = np.array([[-0.05, -0.05, 0], [0.05, -0.05, 0], [0.05, 0.05, 0], [-0.05, 0.05, 0]], np.float32)
+    mat = Material(vertex_colors=np.full((4, 3), 150, np.uint8))
+    quad = ObjectModel("quad", vertices, np.array([[0, 1, 2], [0, 2, 3]]), np.tile([0.0, 0.0, 1.0], (4, 1)), None, mat, mat)
+    scene = [
+        (box_model((0.1, 0.1, 0.02), texture=two_tone_texture()), make_transform(R, [0.03, 0.0, 0.5])),
+        (box_model((0.06, 0.06, 0.02), color=RED), make_transform(R.T, [-0.02, 0.01, 0.42])),
+        (quad, make_transform(R, [-0.04, -0.02, 0.6])),
+    ]
+    full = renderer.render(K, size, scene)
+    alone = renderer.render(K, size, scene, colour=False)
+    assert alone.rgb is None
+    assert set(np.unique(full.mask)) == {0, 1, 2, 3}
+    np.testing.assert_array_equal(alone.depth, full.depth)
+    np.testing.assert_array_equal(alone.mask, full.mask)
+    again = renderer.render(K, size, scene[:1], colour=False)  # the reused framebuffer cleared of the others
+    np.testing.assert_array_equal(again.mask, renderer.render(K, size, scene[:1]).mask)
+
+
 def test_batch_equals_single_renders(renderer):
     model = box_model(texture=two_tone_texture())
     rng = np.random.default_rng(3)

@@ -133,5 +133,5 @@ def render_label_depth(renderer: Renderer, model: ObjectModel, K: np.ndarray, si
     K_canvas[0, 2] += left
     K_canvas[1, 2] += top
     canvas_size = (size[0] + left + right, size[1] + top + bottom)
-    depth_m = renderer.render(K_canvas, canvas_size, [(model, T_cam_obj)]).depth
+    depth_m = renderer.render(K_canvas, canvas_size, [(model, T_cam_obj)], colour=False).depth
     return depth_m * np.float32(MM_PER_M), (left, top)

@@ -268,7 +268,7 @@ class SyntheticScenes:
         K = self.K.copy()
         K[0, 2] += w / 2
         K[1, 2] += h / 2
-        return max(1, int((self.renderer.render(K, (2 * w, 2 * h), [(model, T_cam_obj)], Lighting.flat()).mask > 0).sum()))
+        return max(1, int((self.renderer.render(K, (2 * w, 2 * h), [(model, T_cam_obj)], colour=False).mask > 0).sum()))
 
     def _place(self, rng, models, occupied=None, free_prob=None):
         """Poses T_world_obj on the table (z = 0 is its top), without overlaps between footprints."""

@@ -391,7 +391,7 @@ class SceneFusion:
     def _render(self, view: SceneView, names, objects, T_base_cam):
         h, w = view.depth.shape
         T_cam_base = invert(T_base_cam)
-        out = self.renderer.render(view.K, (w, h), [(self.models[n], T_cam_base @ objects[n].T_base_obj) for n in names])
+        out = self.renderer.render(view.K, (w, h), [(self.models[n], T_cam_base @ objects[n].T_base_obj) for n in names], colour=False)
         return out, {n: i + 1 for i, n in enumerate(names)}
 
 

@@ -318,7 +318,7 @@ class PoseInitializer:
                 explained = np.isin(seg.labels, present)
                 if posed:
                     h, w = depth.shape
-                    explained |= self.renderer.render(K, (w, h), [(p.models[n], T) for n, T in posed.items()]).mask > 0
+                    explained |= self.renderer.render(K, (w, h), [(p.models[n], T) for n, T in posed.items()], colour=False).mask > 0
                 blobs = unexplained_masks(lacking, above_plane(depth, K, plane), explained, {n: p.models[n].diameter for n in lacking},
                                           min_pixels=self.settings.min_class_pixels, alternatives=self.settings.blob_candidates,
                                           min_alternative_share=self.settings.min_alternative_share, depth=depth, focal_px=float(K[0, 0]),

@@ -53,7 +53,7 @@ def pose_overlay(rgb: np.ndarray, K: np.ndarray, results: Sequence[ObjectPose], 
     unplaced = [f"{r.name}: failed ({r.verdict.reason or 'no pose'})" for r in results if r.T_cam_obj is None]
     masks = np.zeros((h, w), np.uint8)
     if placed:
-        masks = renderer.render(K, (w, h), [(models[r.name], r.T_cam_obj) for r in placed]).mask
+        masks = renderer.render(K, (w, h), [(models[r.name], r.T_cam_obj) for r in placed], colour=False).mask
     labels = []
     for i, r in enumerate(placed, start=1):
         visible = masks == i

@@ -65,23 +65,24 @@ class PoseVerifier:
         """Fail any accepted pose of ``names`` that interpenetrates another accepted pose in ``results`` (the others keep theirs)."""
         self._reject_intersections(names, results)
 
-    def _render(self, results: dict[str, ObjectPose], K, shape):
-        """Render every object that has a pose, together; returns (output, {name: instance id})."""
+    def _render(self, results: dict[str, ObjectPose], K, shape, colour: bool = True):
+        """Render every object that has a pose, together (depth and mask alone without ``colour``); returns (output, {name: instance id})."""
         placed = [(n, r) for n, r in results.items() if r.T_cam_obj is not None]
         ids = {n: i + 1 for i, (n, _) in enumerate(placed)}
         h, w = shape
-        out = self.renderer.render(K, (w, h), [(self.perception.models[n], r.T_cam_obj) for n, r in placed])
+        out = self.renderer.render(K, (w, h), [(self.perception.models[n], r.T_cam_obj) for n, r in placed], colour=colour)
         return out, ids
 
-    def _for_each_rendered(self, stage: str, pending, results, depth, K, masks, fn) -> None:
+    def _for_each_rendered(self, stage: str, pending, results, depth, K, masks, fn, colour: bool = True) -> None:
         """Render every posed object together, then ``fn(name, result, predicted, visible, rendering)`` for each pending one.
 
         ``visible`` is the object's rendered visible pixels; ``predicted`` its segmentation,
         or, without one (global initialization of an object it missed), the rendered pixels
         with valid depth. Time goes to ``stage``, the render shared among the objects.
+        ``colour``: False renders depth and mask alone (the rendering's rgb is None).
         """
         t0 = time.perf_counter()
-        out, ids = self._render(results, K, depth.shape)
+        out, ids = self._render(results, K, depth.shape, colour)
         share = (time.perf_counter() - t0) / max(len(pending), 1)
         for n in pending:
             r = results[n]
@@ -99,8 +100,8 @@ class PoseVerifier:
         def refine(n, r, predicted, visible, out):
             r.T_cam_obj = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, visible, out.depth, s).T_cam_obj
 
-        for _ in range(s.rounds if rounds is None else rounds):
-            self._for_each_rendered("refinement", pending, results, depth, K, masks, refine)
+        for _ in range(s.rounds if rounds is None else rounds):  # refinement needs the rendered depth and mask alone
+            self._for_each_rendered("refinement", pending, results, depth, K, masks, refine, colour=False)
 
     def _evaluate(self, pending, results, rgb, depth, K, masks, support=None) -> None:
         p = self.perception

@@ -58,25 +58,27 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     reach = np.minimum(*exits)
     order = np.argsort(reach)
     counts = np.minimum(np.searchsorted(ts, reach[order], side="right") + 1, len(ts))  # samples each ray needs, one to spare
-    group = 256
+    # each coordinate apart, as columns in the rays' order: p + d·t is the same sum either way, on (group, samples)
+    # arrays that stay in cache (128 rays of a few hundred samples: measured fastest)
+    pu, pv, du, dv = (np.ascontiguousarray(a[order])[:, None] for a in (points[:, 0], points[:, 1], dirs[:, 0], dirs[:, 1]))
+    group = 128
     for s in range(0, len(order), group):
         n_ts = int(counts[s : s + group].max())
         if n_ts == 0:  # no sample at all (max_len ≤ step)
             continue
-        rows = order[s : s + group]
-        p = points[rows, None, :] + dirs[rows, None, :] * ts[None, :n_ts, None]
-        u = np.rint(p[..., 0]).astype(np.int64)
-        v = np.rint(p[..., 1]).astype(np.int64)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        # Each ray counts once per cell even when two samples fall into it.
-        cells = np.where(ok, v * w + u, -1)
+        t = ts[:n_ts]
+        rows = slice(s, s + group)
+        u = np.rint(pu[rows] + du[rows] * t)
+        v = np.rint(pv[rows] + dv[rows] * t)
+        cells = v * w + u  # whole numbers, exact in float64
+        cells[~((u >= 0) & (u < w) & (v >= 0) & (v < h))] = -1
         if 2 * step <= np.sqrt(2):  # samples two apart may share a cell: sort to find the repeats
             cells = np.sort(cells, axis=1)
         # else only consecutive samples can share a cell (a cell's diagonal is √2 px), so no sort is needed
-        first = np.ones_like(cells, dtype=bool)
-        first[:, 1:] = cells[:, 1:] != cells[:, :-1]
-        keep = first & (cells >= 0)
-        acc += np.bincount(cells[keep], minlength=h * w)
+        # Each ray counts once per cell even when two samples fall into it.
+        keep = cells >= 0
+        keep[:, 1:] &= cells[:, 1:] != cells[:, :-1]
+        acc += np.bincount(cells[keep].astype(np.intp), minlength=h * w)
     return acc.reshape(h, w)
 
 
@@ -132,6 +134,7 @@ def hough_voting(
     max_len = float(np.hypot(h + 2 * mv, w + 2 * mu))
     classes = range(1, num_classes + 1) if num_classes is not None else [int(c) for c in np.unique(labels) if c > 0]
     vv, uu = np.mgrid[0:h, 0:w]
+    flat_u, flat_v, flat_dirs = uu.reshape(-1), vv.reshape(-1), directions.reshape(-1, 2)
     detections: list[Detection] = []
     for c in classes:
         member = labels == c
@@ -155,7 +158,7 @@ def hough_voting(
             peak = np.unravel_index(int(np.argmax(acc)), acc.shape)
             centre = np.array([peak[1] - mu, peak[0] - mv], dtype=np.float64)
             # Inliers over all remaining class pixels (not just the voting subset).
-            inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
+            inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
             if inl.sum() >= 3:
                 ip = np.stack([uu[inl], vv[inl]], axis=1).astype(np.float64)
                 idirs = directions[inl]
@@ -167,7 +170,7 @@ def hough_voting(
                     refined = intersect_rays(ip, idirs, 1.0 / d2)
                     if np.all(np.isfinite(refined)) and np.linalg.norm(refined - centre) < 3.0:
                         centre = refined
-                        inl = _inliers(remaining, directions, uu, vv, centre, inlier_cos)
+                        inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
                 except np.linalg.LinAlgError:
                     pass  # parallel rays: keep the accumulator peak
             inl = _main_components(inl)
@@ -210,12 +213,17 @@ def _main_components(mask: np.ndarray, keep_share: float = 0.2) -> np.ndarray:
 
 
 def _inliers(member, directions, uu, vv, centre, inlier_cos) -> np.ndarray:
-    to_c = np.stack([centre[0] - uu, centre[1] - vv], axis=-1)
+    """The pixels of ``member`` (H, W) bool whose direction (H·W, 2) points at ``centre`` within the angle; ``uu``, ``vv`` (H·W,) their columns and rows."""
+    idx = np.flatnonzero(member)  # only the member pixels: the same values per pixel as over the whole grid
+    dirs = directions[idx]
+    to_c = np.stack([centre[0] - uu[idx], centre[1] - vv[idx]], axis=-1)
     dist = np.linalg.norm(to_c, axis=-1)
-    dn = np.linalg.norm(directions, axis=-1)
-    cos = (to_c * directions).sum(-1) / np.maximum(dist * dn, 1e-12)
+    dn = np.linalg.norm(dirs, axis=-1)
+    cos = (to_c * dirs).sum(-1) / np.maximum(dist * dn, 1e-12)
+    out = np.zeros(member.shape, dtype=bool)
     # Pixels at the centre itself have no direction to agree with: count them in.
-    return member & ((cos >= inlier_cos) | (dist < 1.0))
+    out.flat[idx] = (cos >= inlier_cos) | (dist < 1.0)
+    return out
 
 
 def centre_direction_field(instance_mask: np.ndarray, centres: dict[int, tuple[float, float]]) -> np.ndarray:

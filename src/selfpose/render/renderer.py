@@ -54,6 +54,7 @@ _MAX_OBJECTS_PER_FRAME = 255  # the instance id is an 8-bit attachment
 _VERTEX_SHADER = """
 #version 330 core
 in vec3 in_position;
+#ifndef GEOMETRY
 in vec3 in_normal;
 #ifdef TEXTURED
 in vec2 in_uv;
@@ -61,6 +62,7 @@ out vec2 v_uv;
 #else
 in vec3 in_color;
 out vec3 v_color;
+#endif
 #endif
 // per instance: T_cam_obj as three rows, and the RoI's K as clip-space factors
 in vec4 in_T0;
@@ -73,17 +75,21 @@ uniform float u_tiles;     // tiles stacked from the top down, one per instance
 uniform vec2 u_depth_map;  // z_clip = a z + b, mapping [near, far] to [-1, 1]
 
 out vec3 v_pos_cam;
+#ifndef GEOMETRY
 out vec3 v_normal_cam;
+#endif
 
 void main() {
     vec4 p = vec4(in_position, 1.0);
     vec3 pc = vec3(dot(in_T0, p), dot(in_T1, p), dot(in_T2, p));
     v_pos_cam = pc;
+#ifndef GEOMETRY
     v_normal_cam = vec3(dot(in_T0.xyz, in_normal), dot(in_T1.xyz, in_normal), dot(in_T2.xyz, in_normal));
 #ifdef TEXTURED
     v_uv = in_uv;
 #else
     v_color = in_color;
+#endif
 #endif
     float x = in_proj.x * pc.x + in_extra.x * pc.y + in_proj.z * pc.z;
     float y = in_proj.y * pc.y + in_proj.w * pc.z;
@@ -166,20 +172,34 @@ void main() {
 }
 """
 
+# depth and instance id alone (Renderer.render's colour=False): no texture, no lighting per pixel
+_GEOMETRY_FRAGMENT_SHADER = """
+#version 330 core
+in vec3 v_pos_cam;
+uniform float u_instance_id;
+layout(location = 1) out float f_depth;
+layout(location = 2) out float f_mask;
+
+void main() {
+    f_depth = v_pos_cam.z;
+    f_mask = u_instance_id / 255.0;
+}
+"""
+
 
 @dataclass(frozen=True)
 class RenderOutput:
     """Images of one rendering (leading N for batched renders).
 
     Attributes:
-        rgb: (..., H, W, 3) uint8 sRGB; background where nothing was drawn.
+        rgb: (..., H, W, 3) uint8 sRGB; background where nothing was drawn (None from ``render(..., colour=False)``).
         depth: (..., H, W) float32, camera-frame z in metres; 0 where nothing was drawn.
         mask: (..., H, W) uint8 instance ids: 0 background, i + 1 for the i-th object
             of :meth:`Renderer.render`'s list; 1 for the object of :meth:`Renderer.render_batch`.
         rgb2: like ``rgb``, under :meth:`Renderer.render_batch`'s ``second_lighting``; else None.
     """
 
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray
     mask: np.ndarray
     rgb2: np.ndarray | None = None
@@ -321,6 +341,9 @@ class Renderer:
                 )
                 for textured in (True, False)
             }
+            self._geometry_program = self._ctx.program(vertex_shader=_VERTEX_SHADER.replace("#version 330 core\n", "#version 330 core\n#define GEOMETRY\n"),
+                                                       fragment_shader=_GEOMETRY_FRAGMENT_SHADER)
+            self._geometry_vaos: dict[str, object] = {}
             self._instance_capacity = max(self.max_views_per_draw, 1)
             self._instances = self._ctx.buffer(reserve=self._instance_capacity * _INSTANCE_FLOATS * 4, dynamic=True)
 
@@ -352,6 +375,7 @@ class Renderer:
         *,
         material: MaterialChoice = "catalog",
         background: tuple[int, int, int] = (0, 0, 0),
+        colour: bool = True,
     ) -> RenderOutput:
         """Render a frame of several objects.
 
@@ -363,6 +387,8 @@ class Renderer:
             lighting: lights in the camera frame; default: a headlight plus ambient.
             material: ``"catalog"`` (what the system knows) or ``"physical"`` (what the world shows).
             background: sRGB colour (0–255) of empty pixels.
+            colour: False draws depth and mask alone (rgb None): the same pixels of both,
+                without texturing and lighting (on llvmpipe about half the time of a frame).
 
         Returns:
             RenderOutput with rgb (H, W, 3) uint8, depth (H, W) float32 metres (0 empty),
@@ -383,7 +409,7 @@ class Renderer:
         instance = np.zeros((1, _INSTANCE_FLOATS), dtype=np.float32)
         instance[0, 12:20] = _clip_factors(K, width, height)[0]
         out = RenderOutput(
-            rgb=np.empty((height, width, 3), dtype=np.uint8),
+            rgb=np.empty((height, width, 3), dtype=np.uint8) if colour else None,
             depth=np.empty((height, width), dtype=np.float32),
             mask=np.empty((height, width), dtype=np.uint8),
         )
@@ -391,9 +417,13 @@ class Renderer:
             fbo = self._begin(width, height)
             for index, ((model, _), T) in enumerate(zip(objects, poses)):
                 instance[0, :12] = T[:3].reshape(12)
-                self._draw(model, material, instance, lighting, tiles=1, instance_id=index + 1)
+                if colour:
+                    self._draw(model, material, instance, lighting, tiles=1, instance_id=index + 1)
+                else:
+                    self._draw_geometry(model, instance, instance_id=index + 1)
             self._read(fbo, width, height, out.rgb, out.depth, out.mask)
-        _fill_background(out, background)
+        if colour:
+            _fill_background(out, background)
         return out
 
     def render_batch(
@@ -479,6 +509,9 @@ class Renderer:
                     for obj in (gm.vao, gm.texture, gm.color_vbo):
                         if obj is not None:
                             obj.release()
+            vao = self._geometry_vaos.pop(key, None)
+            if vao is not None:
+                vao.release()
             mesh = self._meshes.pop(key, None)
             if mesh is not None:
                 mesh.vbo.release()
@@ -494,6 +527,8 @@ class Renderer:
                 for obj in (gm.vao, gm.texture, gm.color_vbo):
                     if obj is not None:
                         obj.release()
+            for vao in self._geometry_vaos.values():
+                vao.release()
             for mesh in self._meshes.values():
                 mesh.vbo.release()
                 mesh.ibo.release()
@@ -501,9 +536,10 @@ class Renderer:
                 for obj in entry:
                     obj.release()
             self._instances.release()
-            for program in self._programs.values():
+            for program in (*self._programs.values(), self._geometry_program):
                 program.release()
         self._materials.clear()
+        self._geometry_vaos.clear()
         self._meshes.clear()
         self._framebuffers.clear()
         if self._owns_context:
@@ -558,10 +594,11 @@ class Renderer:
         return fbo
 
     @staticmethod
-    def _read(fbo, width: int, height: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, rgb2: np.ndarray | None = None) -> None:
-        """Read the region (0, 0, width, height) into contiguous arrays of height·width pixels."""
+    def _read(fbo, width: int, height: int, rgb: np.ndarray | None, depth: np.ndarray, mask: np.ndarray, rgb2: np.ndarray | None = None) -> None:
+        """Read the region (0, 0, width, height) into contiguous arrays of height·width pixels (no colour where ``rgb`` is None)."""
         viewport = (0, 0, width, height)
-        fbo.read_into(rgb, viewport=viewport, components=3, attachment=0)
+        if rgb is not None:
+            fbo.read_into(rgb, viewport=viewport, components=3, attachment=0)
         fbo.read_into(depth, viewport=viewport, components=1, attachment=1, dtype="f4")
         fbo.read_into(mask, viewport=viewport, components=1, attachment=2)
         if rgb2 is not None:
@@ -654,6 +691,28 @@ class Renderer:
             gm.texture.use(location=0)
             program["u_texture"].value = 0
         gm.vao.render(instances=count)
+
+    def _draw_geometry(self, model: ObjectModel, instance: np.ndarray, instance_id: int) -> None:
+        """Draw one instance of ``model`` (one frame: a single tile) into the depth and mask attachments only."""
+        mesh = self._mesh(model)
+        vao = self._geometry_vaos.get(model.content_hash)
+        if vao is None:
+            stride = "3f 3x4 2x4" if mesh.textured else "3f 3x4"
+            content = [(mesh.vbo, stride, "in_position"), (self._instances, "4f 4f 4f 4f 4f/i", "in_T0", "in_T1", "in_T2", "in_proj", "in_extra")]
+            vao = self._geometry_vaos[model.content_hash] = self._ctx.vertex_array(self._geometry_program, content, index_buffer=mesh.ibo, index_element_size=4)
+        cull = mesh.closed if self.cull_back_faces is None else self.cull_back_faces
+        if cull:
+            self._ctx.enable(self._ctx.CULL_FACE)
+        else:
+            self._ctx.disable(self._ctx.CULL_FACE)
+        self._instances.write(np.ascontiguousarray(instance, dtype=np.float32).tobytes())
+        program = self._geometry_program
+        a = (self.far + self.near) / (self.far - self.near)
+        b = -2.0 * self.far * self.near / (self.far - self.near)
+        program["u_tiles"].value = 1.0
+        program["u_depth_map"].value = (a, b)
+        program["u_instance_id"].value = float(instance_id)
+        vao.render(instances=1)
 
 
 def _set_lighting(program, suffix: str, lighting: Lighting) -> None:
