@@ -152,10 +152,14 @@ def refine_points(sdf: SignedDistanceField, points: np.ndarray, T_init: np.ndarr
     mu = 1e-3
     converged = False
     it = 0
+    J = np.empty((len(p), 6))  # (N, 6): ∂r/∂(ω, v) = (n × p, −n), filled in place each iteration
     while it < settings.iterations:
         it += 1
         n = g @ T[:3, :3].T  # gradients in the camera frame
-        J = np.hstack([np.cross(n, p), -n])  # (N, 6): ∂r/∂(ω, v)
+        J[:, 0] = n[:, 1] * p[:, 2] - n[:, 2] * p[:, 1]  # n × p, term by term as np.cross computes it
+        J[:, 1] = n[:, 2] * p[:, 0] - n[:, 0] * p[:, 2]
+        J[:, 2] = n[:, 0] * p[:, 1] - n[:, 1] * p[:, 0]
+        np.negative(n, out=J[:, 3:])
         w = huber_weights(r, c)
         H = J.T @ (J * w[:, None])
         b = J.T @ (w * r)

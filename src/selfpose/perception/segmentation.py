@@ -84,15 +84,20 @@ class SegmentationNet(nn.Module):
         reduced by :func:`halve_targets` and skip the upsampling (see
         ``SegmentationTraining.half_resolution_loss``).
         """
+        out = self.heads(x, full_size)
+        out["direction"] = F.normalize(out["direction"], dim=1, eps=1e-6)
+        return out
+
+    def heads(self, x: torch.Tensor, full_size: bool = True) -> dict[str, torch.Tensor]:
+        """:meth:`forward` with the centre directions not yet normalised to unit length (:func:`predict` normalises them itself)."""
         size = x.shape[-2:]
         y = self.decoder_features(x)[-1]
 
         def full(t: torch.Tensor) -> torch.Tensor:
             return F.interpolate(t, size=size, mode="bilinear", align_corners=False) if full_size else t
 
-        direction = F.normalize(full(self.head_dir(y)), dim=1, eps=1e-6)
         depth = F.softplus(full(self.head_depth(y))) + 0.05
-        return {"logits": full(self.head_cls(y)), "direction": direction, "depth": depth}
+        return {"logits": full(self.head_cls(y)), "direction": full(self.head_dir(y)), "depth": depth}
 
     def decoder_features(self, x: torch.Tensor) -> list[torch.Tensor]:
         """The decoder's feature maps of input ``x`` (B, 3 or 4, H, W), coarsest first.
@@ -227,14 +232,29 @@ def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = No
     ph, pw = (-h) % m, (-w) % m
     if ph or pw:
         x = F.pad(x, (0, pw, 0, ph), mode="replicate")
-    out = net(x)
-    probs = torch.softmax(out["logits"], dim=1)[0, :, :h, :w]
+    out = net.heads(x)
+    probs = torch.softmax(out["logits"], dim=1)[0, :, :h, :w].numpy()
+    # torch's reductions over the two direction channels and the classes run a slow strided path on a CPU
+    # (4 ms each on a 160x120 frame); the same values, plane by plane: the unit vector as F.normalize gives it
+    # (its norm is the correctly rounded sqrt(du² + dv²)), and the first class of the largest probability, as argmax
+    du, dv = out["direction"][0, :, :h, :w].numpy()
+    norm = np.maximum(np.sqrt(du * du + dv * dv), np.float32(1e-6))
     return {
-        "labels": probs.argmax(0).numpy(),
-        "probs": probs.permute(1, 2, 0).numpy(),
-        "direction": out["direction"][0, :, :h, :w].permute(1, 2, 0).numpy(),
+        "labels": first_argmax(probs),
+        "probs": probs.transpose(1, 2, 0),
+        "direction": np.stack([du / norm, dv / norm], axis=-1),
         "depth": out["depth"][0, 0, :h, :w].numpy(),
     }
+
+
+def first_argmax(planes: np.ndarray) -> np.ndarray:
+    """Per pixel, the index (H, W) int64 of the largest of ``planes`` (C, H, W), the first of equal ones (as ``argmax`` over C)."""
+    best = planes[0].copy()
+    labels = np.zeros(best.shape, np.int64)
+    for c in range(1, len(planes)):
+        np.copyto(labels, c, where=planes[c] > best)
+        np.maximum(best, planes[c], out=best)
+    return labels
 
 
 def detect(prediction: dict[str, np.ndarray], num_classes: int, **voting) -> list[Detection]:
