@@ -14,6 +14,8 @@ score). Variants:
   challenge a passing one);
 - ``carried_first_unchallenged``: the same without the challenge;
 - ``carried_first_two_rounds``: the carried poses refined in two rounds, as a fresh pose is (default: one);
+- ``carried_first_full_refinement``: the carried poses refined on up to 3000 points to a step of 1e-6, as a fresh pose
+  is (default: 1000 points, 1e-5);
 - ``carried_first_shape_unheld``: a pose the shape check alone passed does not hold its object (the filter
   steps for it every frame, and it counts as a failure toward re-initialization), as before ``shape_holds``;
 - ``fk_only``: forward kinematics alone (no image), the drift floor.
@@ -51,6 +53,7 @@ VARIANTS = {
     "carried_first_unchallenged": TrackSettings(challenge_every=0),
     "carried_first_two_rounds": TrackSettings(carried_refine_rounds=None),
     "carried_first_shape_unheld": TrackSettings(shape_holds=False),
+    "carried_first_full_refinement": TrackSettings(carried_refine_points=None, carried_refine_tolerance=None),
     "fk_only": TrackSettings(filter_step=False, verify=False),
 }
 

@@ -551,6 +551,35 @@ def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fai
     assert stepped["cracker_box"].count(False) >= 4 and any(stepped["cracker_box"][k] for k in range(3, 8))
 
 
+def test_carried_poses_are_refined_on_fewer_points_to_a_looser_step_and_fresh_ones_as_the_verifier_does(renderer, objects, perception, monkeypatch):
+    """The carried poses' refinement takes TrackSettings' carried_refine_points and carried_refine_tolerance; the filter's poses the verifier's settings."""
+    import selfpose.estimation.verifier as verifier_module
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
+    calls = []
+    real = verifier_module.refine_pose
+
+    def spy(sdf, depth, K, predicted, T, rendered_mask, rendered_depth, settings):
+        calls.append((settings.max_points, settings.tolerance))
+        return real(sdf, depth, K, predicted, T, rendered_mask, rendered_depth, settings)
+
+    monkeypatch.setattr(verifier_module, "refine_pose", spy)
+    settings = TrackSettings(particles=80, carried_refine_points=400, carried_refine_tolerance=1e-4)
+    tracker = PoseTracker(init, settings, seed=3)
+    tracker.start(start, K, camera(0.0))
+    tracker.tracks["cracker_box"].T_base_obj = _pose(np.eye(3), [0.0, 0.3, 0.0]) @ tracker.tracks["cracker_box"].T_base_obj  # fails: the filter steps
+    rgb, depth, masks, _ = frame(camera(4.0))
+    init.detector = _stub(perception, masks, depth)
+    out = tracker.update(rgb, depth, K, camera(4.0))
+    assert out.poses["cracker_box"].T_filter is not None
+    fresh = (init.verifier.refine_settings.max_points, init.verifier.refine_settings.tolerance)
+    assert fresh == (3000, 1e-6)
+    # first both carried poses (one round each), then each filter pose (the box's, and the can's if its carried pose failed) in the verifier's rounds
+    stepped = [n for n, p in out.poses.items() if p.T_filter is not None]
+    assert calls[:2] == [(400, 1e-4)] * 2 and calls[2:] == [fresh] * (init.verifier.refine_settings.rounds * len(stepped)), calls
+
+
 def test_a_pose_confirmed_by_depth_alone_holds_its_object_without_the_filter_or_re_initialization(renderer, objects, perception, monkeypatch):
     """The box's colour fails at every pose (as a product update's does) while its shape passes: its carried pose holds it.
 

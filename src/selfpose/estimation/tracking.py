@@ -71,6 +71,7 @@ import numpy as np
 from selfpose.estimation.evaluation import Verdict, table_plane
 from selfpose.estimation.initialization import ObjectPose, PoseInitializer
 from selfpose.estimation.rbpf import PoseRBPF, with_depth
+from selfpose.estimation.refine import RefineSettings
 from selfpose.geometry import invert
 
 TRACK_STAGES = ("motion", "segmentation", "filter", "verification", "reinitialization")
@@ -98,6 +99,10 @@ class TrackSettings:
     carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
     challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
     carried_refine_rounds: int | None = 1  # carried_first: refinement rounds of the carried poses, refined on an earlier frame (None: the verifier's 2)
+    # carried_first: a carried pose was refined on an earlier frame, so one round on fewer depth points, to a looser step, keeps it
+    # (benchmarks/bench_tracking.py: 3000 points to 1e-6 → 1000 to 1e-5, the held frame 0.13 → 0.10 s, ADD-S 0.25 → 0.26 mm)
+    carried_refine_points: int | None = 1000  # the most depth points a carried pose is refined on (None: the verifier's 3000)
+    carried_refine_tolerance: float | None = 1e-5  # the step (rad + m) that ends a carried pose's refinement (None: the verifier's 1e-6)
     shape_holds: bool = True  # carried_first: a pose the shape check alone passed (colour failed) holds its object: kept without the filter as a verified one is, and not a failure toward re-initialization
 
 
@@ -267,7 +272,7 @@ class PoseTracker:
 
         t0 = time.perf_counter()
         if carried:
-            init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds)
+            init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds, refine=self._carried_refine())
         challenge = s.challenge_every
         kept = {n: c for n, c in carried.items() if self._holds(c.verdict) and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
         out.times["verification"] = time.perf_counter() - t0
@@ -308,6 +313,12 @@ class PoseTracker:
                 tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
         out.times["verification"] += time.perf_counter() - t0
         return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
+
+    def _carried_refine(self) -> RefineSettings:
+        """The refinement of the carried poses: the verifier's, with ``carried_refine_points`` and ``carried_refine_tolerance`` where set."""
+        s, base = self.settings, self.initializer.verifier.refine_settings
+        return replace(base, max_points=base.max_points if s.carried_refine_points is None else s.carried_refine_points,
+                       tolerance=base.tolerance if s.carried_refine_tolerance is None else s.carried_refine_tolerance)
 
     def _holds(self, verdict: Verdict) -> bool:
         """carried_first: whether a verdict holds its object (a carried pose kept without the filter, no failure toward

@@ -47,7 +47,7 @@ class PoseVerifier:
         return self._sdfs[name]
 
     def verify(self, names: Sequence[str], results: dict[str, ObjectPose], rgb, depth, K, masks: dict, support: np.ndarray | None = None,
-               rounds: int | None = None) -> None:
+               rounds: int | None = None, refine: RefineSettings | None = None) -> None:
         """SDF-refine (if enabled) and evaluate the poses of ``names`` in place, all posed objects rendered together.
 
         ``results`` maps every object on the table to its :class:`ObjectPose` (those not in
@@ -56,9 +56,10 @@ class PoseVerifier:
         ``support``: the table's plane (n, d) (4,) in the camera's frame, where known
         (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
         ``rounds``: refinement rounds (default the settings'; a pose refined on the last frame needs fewer).
+        ``refine``: refinement settings for this call (default the verifier's).
         """
         if self.refinement:
-            self._refine(names, results, rgb, depth, K, masks, rounds)
+            self._refine(names, results, rgb, depth, K, masks, rounds, refine)
         self._evaluate(names, results, rgb, depth, K, masks, support)
 
     def check_intersections(self, names: Sequence[str], results: dict[str, ObjectPose]) -> None:
@@ -94,8 +95,8 @@ class PoseVerifier:
             fn(n, r, mask if mask is not None else visible & (depth > 0), visible, out)
             r.times[stage] += share + time.perf_counter() - t1
 
-    def _refine(self, pending, results, rgb, depth, K, masks, rounds: int | None = None) -> None:
-        s = self.refine_settings
+    def _refine(self, pending, results, rgb, depth, K, masks, rounds: int | None = None, settings: RefineSettings | None = None) -> None:
+        s = self.refine_settings if settings is None else settings
 
         def refine(n, r, predicted, visible, out):
             r.T_cam_obj = refine_pose(self.sdf(n), depth, K, predicted, r.T_cam_obj, visible, out.depth, s).T_cam_obj

@@ -70,7 +70,7 @@ def rotate_in_plane(images: np.ndarray, angle: float) -> np.ndarray:
     return np.stack([cv2.warpAffine(im, M, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) for im in images])
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -> np.ndarray:
     """Codes (N, D) float32 of uint8 images (N, S, S, 3)."""
     net.eval()

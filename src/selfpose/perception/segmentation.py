@@ -212,7 +212,7 @@ def network_input(rgb: np.ndarray, depth: np.ndarray | None = None) -> torch.Ten
     return x
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Run the network on one image.
 
