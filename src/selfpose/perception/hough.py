@@ -50,7 +50,6 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     """
     h, w = shape
     ts = np.arange(step, max_len, step)
-    acc = np.zeros(h * w, np.float64)
     # how far each ray can run before it leaves the cells' span [-0.5, size - 0.5] on either axis (a margin for rounding)
     with np.errstate(divide="ignore", invalid="ignore"):
         exits = [np.where(d > 0, (size - 0.5 + 1e-6 - p) / d, np.where(d < 0, (-0.5 - 1e-6 - p) / d, np.inf))
@@ -61,7 +60,8 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     # each coordinate apart, as columns in the rays' order: p + d·t is the same sum either way, on (group, samples)
     # arrays that stay in cache (128 rays of a few hundred samples: measured fastest)
     pu, pv, du, dv = (np.ascontiguousarray(a[order])[:, None] for a in (points[:, 0], points[:, 1], dirs[:, 0], dirs[:, 1]))
-    group = 128
+    group = 512
+    hits = [np.zeros(0, np.intp)]
     for s in range(0, len(order), group):
         n_ts = int(counts[s : s + group].max())
         if n_ts == 0:  # no sample at all (max_len ≤ step)
@@ -78,8 +78,9 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
         # Each ray counts once per cell even when two samples fall into it.
         keep = cells >= 0
         keep[:, 1:] &= cells[:, 1:] != cells[:, :-1]
-        acc += np.bincount(cells[keep].astype(np.intp), minlength=h * w)
-    return acc.reshape(h, w)
+        hits.append(cells[keep].astype(np.intp))
+    # one count over every group's cells (a count per group would sum the whole grid each time)
+    return np.bincount(np.concatenate(hits), minlength=h * w).astype(np.float64).reshape(h, w)
 
 
 def intersect_rays(points: np.ndarray, dirs: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
