@@ -55,3 +55,21 @@ def test_a_roi_cut_off_axis_shows_what_the_codebook_renders_on_axis():
     assert np.abs(roi[both] - view.rgb[0][both].astype(float)).mean() < 12.0  # grey levels: resampling and shading angle
     # the estimate from the on-axis grid rotation is the true pose
     assert float(rotation_angle(pose_from_roi(K, u, v, t[2], R_roi)[:3, :3], R)) < 1e-9
+
+
+def test_crops_at_one_centre_are_the_crops_one_by_one():
+    """RoiCamera.crops shares one homography among several images and masks: the RoIs of crop, pixel for pixel."""
+    rng = np.random.default_rng(1)
+    camera = RoiCamera.for_object(0.15, 64, 0.6)
+    rgb = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    other = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    mask = np.zeros((480, 640), bool)
+    mask[150:330, 200:420] = rng.random((180, 220)) > 0.3
+    u, v, z = 301.7, 244.2, 0.58
+    a, b, c = camera.crops(K, u, v, z, (rgb, mask), (other, None), (other, mask[::-1]))
+    np.testing.assert_array_equal(a, camera.crop(rgb, K, u, v, z, mask=mask))
+    np.testing.assert_array_equal(b, camera.crop(other, K, u, v, z))
+    np.testing.assert_array_equal(c, camera.crop(other, K, u, v, z, mask=mask[::-1]))
+    assert (a == 0).any() and (a > 0).any()
+    with pytest.raises(ValueError):
+        camera.crops(K, u, v, z, (rgb, mask[:100]))

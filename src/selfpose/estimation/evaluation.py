@@ -136,8 +136,7 @@ def evaluate_pose(
     agreement = points / int(rm.sum())
     over = both if settings.depth_error_over == "both" else rm & (d > 0) & (rd > 0)
     error = float(np.minimum(diff[over], settings.clip_m).mean()) if over.any() else float("nan")
-    observed = camera.crop(rgb, K, u, v, t[2], mask=predicted)
-    rendered = camera.crop(rendered_rgb, K, u, v, t[2], mask=rendered_mask)
+    observed, rendered = camera.crops(K, u, v, t[2], (rgb, predicted), (rendered_rgb, rendered_mask))
     shape = shape_check(d, rd, rm, settings)
     if not observed.any():
         return Verdict(False, float("nan"), error, points, "the observed RoI is empty (nothing segmented there)", agreement, shape)

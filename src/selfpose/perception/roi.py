@@ -177,6 +177,21 @@ class RoiCamera:
             return crop_roi(image, K, u, v, dist, self.side_m, self.size, nearest=nearest)
         return crop_masked_roi(image, mask, K, u, v, dist, self.side_m, self.size)
 
+    def crops(self, K: np.ndarray, u: float, v: float, z: float, *images: tuple[np.ndarray, np.ndarray | None]) -> list[np.ndarray]:
+        """:meth:`crop` of several ``(image, mask or None)`` at one centre: the same RoIs, the homography computed once."""
+        H = roi_homography(K, u, v, float(ray_distance(K, u, v, z)), self.side_m, self.size)
+        out = []
+        for image, mask in images:
+            roi = cv2.warpPerspective(image, H, (self.size, self.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            if mask is not None:
+                if mask.shape != image.shape[:2]:
+                    raise ValueError(f"mask shape {mask.shape} differs from the image's {image.shape[:2]}")
+                flat = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)  # a bool is a byte of 0 or 1: no copy
+                inside = cv2.warpPerspective(flat, H, (self.size, self.size), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+                roi[~inside] = 0
+            out.append(roi)
+        return out
+
     def homographies(self, K: np.ndarray, uvz: np.ndarray) -> np.ndarray:
         """H (N, 3, 3) mapping image pixels to the RoI pixels of N particles ``uvz`` (N, 3) = (u px, v px, z m)."""
         K = np.asarray(K, dtype=np.float64)
