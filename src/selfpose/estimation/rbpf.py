@@ -53,6 +53,9 @@ from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotat
 ENCODE_CHUNK = 150
 
 
+LIKELIHOOD_EXPONENT_FLOOR = -87.0  # the likelihood's exponent is floored here (see PoseRBPF._likelihood)
+
+
 @dataclass(frozen=True)
 class FilterSettings:
     """PoseRBPF settings (paper and PoseRBPF defaults where they give one)."""
@@ -312,7 +315,10 @@ class PoseRBPF:
     def _likelihood(self, sim: torch.Tensor, top: float | None = None) -> torch.Tensor:
         """exp(−½ ((1 − s/s_max)/σ)²) for similarities (N, G), computed in place (``sim`` is consumed); ``top``: s_max when ``sim`` is a part."""
         top = max(float(sim.max()) if top is None else top, 1e-6)
-        return sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5).exp_()
+        # the exponent floored at −87 (e^−87 ≈ 1.6e-38, about the smallest normal float32): below it torch's exp takes
+        # a slow path for denormal results, ten times slower over the whole grid, for likelihoods that are nil anyway
+        exponent = sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5)
+        return exponent.clamp_min_(LIKELIHOOD_EXPONENT_FLOOR).exp_()
 
     def _depth_update(self, post: torch.Tensor, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> torch.Tensor:
         """Multiply each particle's best rotations by a depth likelihood from the depth codebook."""
