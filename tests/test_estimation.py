@@ -777,3 +777,23 @@ def test_a_pose_that_sinks_into_the_table_fails_and_one_standing_on_it_passes(re
         assert support_depth(points, r.T_cam_obj, plane) == pytest.approx(max(offset, 0.0), abs=0.004)
     assert not results["sunk"].accepted and results["sunk"].verdict.reason.startswith("sinks") and results["sunk"].verdict.rank == 0
     assert results["standing"].accepted, results["standing"].verdict.reason
+
+
+def test_the_likelihood_is_the_gaussian_of_the_similarity_floored_at_the_smallest_normal_float():
+    """exp(−½ ((1 − s/s_max)/σ)²), exactly as computed without a floor wherever that is a normal float32, e^−87 below."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from selfpose.estimation.rbpf import LIKELIHOOD_EXPONENT_FLOOR, FilterSettings, PoseRBPF
+
+    settings = FilterSettings()
+    sim = torch.linspace(-1.0, 0.9, 5001).reshape(1, -1)
+    top = float(sim.max())
+    plain = sim.mul(-1.0 / (top * settings.likelihood_width)).add(1.0 / settings.likelihood_width).square().mul(-0.5).exp()
+    lik = PoseRBPF._likelihood(SimpleNamespace(settings=settings), sim.clone())
+    normal = plain >= float(np.exp(LIKELIHOOD_EXPONENT_FLOOR))
+    assert normal.any() and (~normal).any()  # both sides of the floor are exercised
+    assert torch.equal(lik[normal], plain[normal])
+    assert torch.all(lik[~normal] == torch.tensor(LIKELIHOOD_EXPONENT_FLOOR).exp())
+    assert float(lik.max()) == 1.0
