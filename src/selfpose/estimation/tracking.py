@@ -37,8 +37,9 @@ frame). Collection tracks ``carried_first`` (the default), which gives the same 
 at a third of the cost (benchmarks/bench_tracking.py). Per frame it runs:
 
 - segmentation of the frame (one detector pass);
-- every carried pose rendered together, refined (one round: it was refined on an
-  earlier frame) and gated;
+- every carried pose rendered together (depth and mask alone), refined (one round on
+  up to 1,000 depth points to a step of 1e-5: it was refined on an earlier frame),
+  rendered again in colour and gated;
 - for each object whose carried pose did not pass (the gate and the shape check, or
   the shape check alone: ``shape_holds``), or passed ``challenge_every`` frames in a
   row: its motion update (caught up from the frame its particles were last set in),
@@ -100,7 +101,7 @@ class TrackSettings:
     challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
     carried_refine_rounds: int | None = 1  # carried_first: refinement rounds of the carried poses, refined on an earlier frame (None: the verifier's 2)
     # carried_first: a carried pose was refined on an earlier frame, so one round on fewer depth points, to a looser step, keeps it
-    # (benchmarks/bench_tracking.py: 3000 points to 1e-6 → 1000 to 1e-5, the held frame 0.13 → 0.10 s, ADD-S 0.25 → 0.26 mm)
+    # (benchmarks/bench_tracking.py, three runs: 3000 points to 1e-6 → 1000 to 1e-5, the median update 0.127 → 0.112 s, ADD-S 0.25 → 0.26 mm)
     carried_refine_points: int | None = 1000  # the most depth points a carried pose is refined on (None: the verifier's 3000)
     carried_refine_tolerance: float | None = 1e-5  # the step (rad + m) that ends a carried pose's refinement (None: the verifier's 1e-6)
     shape_holds: bool = True  # carried_first: a pose the shape check alone passed (colour failed) holds its object: kept without the filter as a verified one is, and not a failure toward re-initialization
