@@ -60,7 +60,7 @@ def _accumulate(points: np.ndarray, dirs: np.ndarray, shape: tuple[int, int], ma
     # each coordinate apart, as columns in the rays' order: p + d·t is the same sum either way, on (group, samples)
     # arrays that stay in cache (128 rays of a few hundred samples: measured fastest)
     pu, pv, du, dv = (np.ascontiguousarray(a[order])[:, None] for a in (points[:, 0], points[:, 1], dirs[:, 0], dirs[:, 1]))
-    group = 512
+    group = 128
     hits = [np.zeros(0, np.intp)]
     for s in range(0, len(order), group):
         n_ts = int(counts[s : s + group].max())
