@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from selfpose.perception.hough import Detection
-from selfpose.perception.segmentation import SegmentationNet, detect, predict
+from selfpose.perception.segmentation import SegmentationNet, detect, first_argmax, predict
 
 
 @dataclass
@@ -30,15 +30,8 @@ def full_resolution_labels(probs: np.ndarray, size: tuple[int, int]) -> np.ndarr
     boundaries are smooth at full resolution instead of blocks of the network's pixels.
     """
     planes = np.ascontiguousarray(np.moveaxis(np.asarray(probs, dtype=np.float32).reshape(*probs.shape[:2], -1), -1, 0))
-    # class by class, each plane upsampled alone (the same bilinear values as all at once) and compared with the best
-    # so far: the first class of the largest probability, as argmax gives, without argmax's strided pass over (H, W, C)
-    best = cv2.resize(planes[0], size, interpolation=cv2.INTER_LINEAR)
-    labels = np.zeros(best.shape, np.uint8 if len(planes) < 256 else np.int64)
-    for c in range(1, len(planes)):
-        up = cv2.resize(planes[c], size, interpolation=cv2.INTER_LINEAR)
-        np.copyto(labels, c, where=up > best)
-        np.maximum(best, up, out=best)
-    return labels.astype(np.int64)
+    # class by class, each plane upsampled alone (the same bilinear values as all at once) as first_argmax takes it
+    return first_argmax(cv2.resize(plane, size, interpolation=cv2.INTER_LINEAR) for plane in planes)
 
 
 class ObjectDetector:

@@ -65,9 +65,7 @@ def crop_roi(
     Returns (size, size[, C]) of the image's dtype; outside the image is 0.
     ``nearest`` uses nearest-neighbour sampling (for masks and depth).
     """
-    H = roi_homography(K, u, v, depth_m, side_m, size)
-    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.warpPerspective(image, H, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return _warp(image, roi_homography(K, u, v, depth_m, side_m, size), size, nearest)
 
 
 def crop_rois(image: np.ndarray, K: np.ndarray, uvz: np.ndarray, side_m: float, size: int) -> np.ndarray:
@@ -90,11 +88,22 @@ def crop_masked_roi(
     This is what masked auto-encoders take (:mod:`selfpose.data.roi_views`):
     ``mask`` is the object's segmentation (the network's, in the pipeline).
     """
+    return _masked_warp(image, mask, roi_homography(K, u, v, depth_m, side_m, size), size)
+
+
+def _warp(image: np.ndarray, H: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
+    """``image`` warped by the homography ``H`` into a (size, size) RoI, 0 outside the image."""
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpPerspective(image, H, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _masked_warp(image: np.ndarray, mask: np.ndarray, H: np.ndarray, size: int) -> np.ndarray:
+    """:func:`_warp` of ``image`` with every RoI pixel outside ``mask`` (H, W) bool, warped the same way (nearest), set to 0."""
     if mask.shape != image.shape[:2]:
         raise ValueError(f"mask shape {mask.shape} differs from the image's {image.shape[:2]}")
-    roi = crop_roi(image, K, u, v, depth_m, side_m, size)
-    inside = crop_roi(mask.astype(np.uint8), K, u, v, depth_m, side_m, size, nearest=True) > 0
-    roi[~inside] = 0
+    roi = _warp(image, H, size)
+    flat = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)  # a bool is a byte of 0 or 1: no copy
+    roi[~(_warp(flat, H, size, nearest=True) > 0)] = 0
     return roi
 
 
@@ -180,17 +189,7 @@ class RoiCamera:
     def crops(self, K: np.ndarray, u: float, v: float, z: float, *images: tuple[np.ndarray, np.ndarray | None]) -> list[np.ndarray]:
         """:meth:`crop` of several ``(image, mask or None)`` at one centre: the same RoIs, the homography computed once."""
         H = roi_homography(K, u, v, float(ray_distance(K, u, v, z)), self.side_m, self.size)
-        out = []
-        for image, mask in images:
-            roi = cv2.warpPerspective(image, H, (self.size, self.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            if mask is not None:
-                if mask.shape != image.shape[:2]:
-                    raise ValueError(f"mask shape {mask.shape} differs from the image's {image.shape[:2]}")
-                flat = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)  # a bool is a byte of 0 or 1: no copy
-                inside = cv2.warpPerspective(flat, H, (self.size, self.size), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
-                roi[~inside] = 0
-            out.append(roi)
-        return out
+        return [_warp(image, H, self.size) if mask is None else _masked_warp(image, mask, H, self.size) for image, mask in images]
 
     def homographies(self, K: np.ndarray, uvz: np.ndarray) -> np.ndarray:
         """H (N, 3, 3) mapping image pixels to the RoI pixels of N particles ``uvz`` (N, 3) = (u px, v px, z m)."""
@@ -211,9 +210,8 @@ class RoiCamera:
 
         The same pixels as :meth:`crop` one by one, with the homographies computed at once.
         """
-        flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
         Hs = self.homographies(K, uvz)
         out = np.empty((len(Hs), self.size, self.size) + image.shape[2:], image.dtype)
         for i, H in enumerate(Hs):
-            out[i] = cv2.warpPerspective(image, H, (self.size, self.size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            out[i] = _warp(image, H, self.size, nearest)
         return out

@@ -12,6 +12,7 @@ the same code with more channels and larger images.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -247,14 +248,18 @@ def predict(net: SegmentationNet, rgb: np.ndarray, depth: np.ndarray | None = No
     }
 
 
-def first_argmax(planes: np.ndarray) -> np.ndarray:
-    """Per pixel, the index (H, W) int64 of the largest of ``planes`` (C, H, W), the first of equal ones (as ``argmax`` over C)."""
-    best = planes[0].copy()
-    labels = np.zeros(best.shape, np.int64)
-    for c in range(1, len(planes)):
-        np.copyto(labels, c, where=planes[c] > best)
-        np.maximum(best, planes[c], out=best)
-    return labels
+def first_argmax(planes: Iterable[np.ndarray]) -> np.ndarray:
+    """Per pixel, the index (H, W) int64 of the largest of ``planes`` (C arrays (H, W), e.g. a (C, H, W) array or a generator),
+    the first of equal ones (as ``argmax`` over C), one plane at a time (no strided pass over the class axis)."""
+    planes = iter(planes)
+    best = np.array(next(planes), copy=True)
+    labels = np.zeros(best.shape, np.uint8)
+    for c, plane in enumerate(planes, start=1):
+        if c == 256:
+            labels = labels.astype(np.int64)
+        np.copyto(labels, c, where=plane > best)
+        np.maximum(best, plane, out=best)
+    return labels.astype(np.int64)
 
 
 def detect(prediction: dict[str, np.ndarray], num_classes: int, **voting) -> list[Detection]:

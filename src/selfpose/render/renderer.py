@@ -664,21 +664,15 @@ class Renderer:
         second_lighting: Lighting | None = None,
     ) -> None:
         gm = self._material(model, which)
-        cull = self._meshes[model.content_hash].closed if self.cull_back_faces is None else self.cull_back_faces
-        if cull:
-            self._ctx.enable(self._ctx.CULL_FACE)
-        else:
-            self._ctx.disable(self._ctx.CULL_FACE)
+        self._cull(self._meshes[model.content_hash])
         count = len(instances)
         if count > self._instance_capacity:
             self._instance_capacity = count
             self._instances.orphan(count * _INSTANCE_FLOATS * 4)
         self._instances.write(np.ascontiguousarray(instances, dtype=np.float32).tobytes())
         program = gm.vao.program
-        a = (self.far + self.near) / (self.far - self.near)
-        b = -2.0 * self.far * self.near / (self.far - self.near)
         program["u_tiles"].value = float(tiles)
-        program["u_depth_map"].value = (a, b)
+        program["u_depth_map"].value = self._depth_map()
         _set_lighting(program, "", Lighting() if lighting is None else lighting)
         if second_lighting is not None:
             _set_lighting(program, "2", second_lighting)
@@ -700,19 +694,25 @@ class Renderer:
             stride = "3f 3x4 2x4" if mesh.textured else "3f 3x4"
             content = [(mesh.vbo, stride, "in_position"), (self._instances, "4f 4f 4f 4f 4f/i", "in_T0", "in_T1", "in_T2", "in_proj", "in_extra")]
             vao = self._geometry_vaos[model.content_hash] = self._ctx.vertex_array(self._geometry_program, content, index_buffer=mesh.ibo, index_element_size=4)
+        self._cull(mesh)
+        self._instances.write(np.ascontiguousarray(instance, dtype=np.float32).tobytes())
+        program = self._geometry_program
+        program["u_tiles"].value = 1.0
+        program["u_depth_map"].value = self._depth_map()
+        program["u_instance_id"].value = float(instance_id)
+        vao.render(instances=1)
+
+    def _cull(self, mesh: _GpuMesh) -> None:
+        """Back-face culling on for a closed, outward-wound mesh (or as ``cull_back_faces`` forces), off otherwise."""
         cull = mesh.closed if self.cull_back_faces is None else self.cull_back_faces
         if cull:
             self._ctx.enable(self._ctx.CULL_FACE)
         else:
             self._ctx.disable(self._ctx.CULL_FACE)
-        self._instances.write(np.ascontiguousarray(instance, dtype=np.float32).tobytes())
-        program = self._geometry_program
-        a = (self.far + self.near) / (self.far - self.near)
-        b = -2.0 * self.far * self.near / (self.far - self.near)
-        program["u_tiles"].value = 1.0
-        program["u_depth_map"].value = (a, b)
-        program["u_instance_id"].value = float(instance_id)
-        vao.render(instances=1)
+
+    def _depth_map(self) -> tuple[float, float]:
+        """(a, b) of z_clip = a z + b, mapping [near, far] to [-1, 1]."""
+        return (self.far + self.near) / (self.far - self.near), -2.0 * self.far * self.near / (self.far - self.near)
 
 
 def _set_lighting(program, suffix: str, lighting: Lighting) -> None:
