@@ -190,9 +190,9 @@ def tracking(args, perception, catalog, renderer) -> dict:
                     ("filter_verified_uncarried", init, TrackSettings(carry_verified=False)),  # the tracker before the carried pose competed
                     ("filter_gated_carried", gate_only, TrackSettings()),  # no SDF refinement: the gate alone picks
                     ("filter_verified_carried", init, TrackSettings())]  # the default: what collection runs
-        if cpu_has_bf16():  # bfloat16 autocast is emulated, and slow, on CPUs without it
-            variants += [("filter_bf16", init, TrackSettings(verify=False, follow_refinement=False, encoder_bf16=True)),
-                         ("filter_verified_carried_bf16", init, TrackSettings(encoder_bf16=True))]
+        if cpu_has_bf16():  # the RoIs are encoded in bfloat16 here by default: the same in float32
+            variants += [("filter_fp32", init, TrackSettings(verify=False, follow_refinement=False, encoder_precision="fp32")),
+                         ("filter_verified_carried_fp32", init, TrackSettings(encoder_precision="fp32"))]
         for label, initializer, settings in variants:
             tracker = PoseTracker(initializer, settings, seed=1)
             tracker.start(start, frames[0][0].K, frames[0][0].T_base_cam)

@@ -23,7 +23,7 @@ from selfpose.objects.catalog import Catalog
 from selfpose.perception.codebook import build_codebook
 from selfpose.perception.depth_codebook import build_depth_codebook
 from selfpose.perception.models import load_autoencoder
-from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera
+from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera, roi_tensor
 from selfpose.perception.rotation_grid import RotationGrid
 from selfpose.rotations import axis_angle, rot_x, rot_y, rotation_angle
 from selfpose.train.autoencoder import train_autoencoder
@@ -797,3 +797,28 @@ def test_the_likelihood_is_the_gaussian_of_the_similarity_floored_at_the_smalles
     assert torch.equal(lik[normal], plain[normal])
     assert torch.all(lik[~normal] == torch.tensor(LIKELIHOOD_EXPONENT_FLOOR).exp())
     assert float(lik.max()) == 1.0
+
+
+def test_the_filter_encodes_its_rois_in_bfloat16_only_where_the_cpu_has_it_and_leaves_the_network_as_it_was(objects):
+    """"fp32" is the network's own encoding; "bf16" (native CPUs only) codes within 0.01 of it, unit length; "auto" picks by CPU."""
+    import torch
+
+    from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
+    from selfpose.train.precision import cpu_has_bf16, resolve
+
+    model, net, book, _, camera = objects["cracker_box"]
+    rois = np.random.default_rng(3).integers(0, 256, (40, 32, 32, 3), dtype=np.uint8)
+    with torch.inference_mode():
+        plain = net.encode(roi_tensor(rois))
+        fp32 = PoseRBPF(net, book, camera, FilterSettings(encoder_precision="fp32"))._encode(rois)
+        assert torch.equal(fp32, plain)
+        auto = PoseRBPF(net, book, camera, FilterSettings())
+        assert auto._bf16 == (resolve("auto") == "bf16") == cpu_has_bf16()
+        if cpu_has_bf16():
+            bf16 = PoseRBPF(net, book, camera, FilterSettings(encoder_precision="bf16"))._encode(rois)
+            assert bf16.dtype == torch.float32
+            assert float((bf16 - plain).abs().max()) < 0.01
+            assert torch.allclose(bf16.norm(dim=1), torch.ones(len(rois)), atol=1e-5)
+        assert torch.equal(net.encode(roi_tensor(rois)), plain)  # a filter does not change the network the gate encodes with
+    with pytest.raises(ValueError, match="precision"):
+        PoseRBPF(net, book, camera, FilterSettings(encoder_precision="half"))

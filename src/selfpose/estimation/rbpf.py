@@ -6,7 +6,9 @@ grid (an array of ``grid.size``). One filter step on an image:
 
 1. cut every particle's RoI with the auto-encoder's RoI camera (masked by the
    object's segmentation, as the auto-encoders were trained), encode them all
-   in one call;
+   (``ENCODE_CHUNK`` at a time; in bfloat16 on a CPU that has it natively,
+   ``encoder_precision``: 3.6× faster for 150 RoIs on the development machine,
+   codes within 0.003 of float32's, the held-out scores the same);
 2. cosine similarities of the codes with the whole codebook, divided by their
    maximum and passed through a Gaussian centred at 1 (width σ, PoseRBPF's
    configs use about 0.05), give a likelihood per (particle, rotation);
@@ -47,6 +49,7 @@ from selfpose.perception.codebook import Codebook
 from selfpose.perception.depth_codebook import DepthCodebook
 from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_rotation, roi_tensor
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
+from selfpose.train.precision import autocast, resolve
 
 # RoIs per encoder call: a global step's 900 RoIs in one call took 0.50 s, in chunks of 150 0.35 s with the same
 # codes (64-px RoIs, Intel Xeon, 2 cores): the activations of smaller batches stay in the caches
@@ -73,7 +76,7 @@ class FilterSettings:
     depth_sigma_m: float = 0.01  # width of the depth likelihood (mean |Δ depth|)
     depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
     depth_top_k: int = 8  # rotations per particle whose depth is compared
-    encoder_bf16: bool = False  # encode RoIs under bfloat16 autocast, channels-last (AMX/AVX-512 CPUs; see docs/collection.md)
+    encoder_precision: str = "auto"  # the particles' RoI encodings: "auto" bfloat16 autocast where the CPU has it natively, else float32 (selfpose.train.precision)
     prior_floor: float = 1e-9  # the likelihood is computed only on grid cells whose prior reaches this share of the largest (0: every cell)
     global_particles: int = 900  # global initialization: particles spread over the image
     global_steps: int = 6
@@ -109,7 +112,8 @@ class PoseRBPF:
     ):
         if settings.use_depth and depth_codebook is None:
             raise ValueError("the RGB-D filter needs a depth codebook")
-        self.net = net.to(memory_format=torch.channels_last) if settings.encoder_bf16 else net
+        self.net = net
+        self._bf16 = resolve(settings.encoder_precision) == "bf16"
         self.codebook = codebook
         self.camera = camera
         self.settings = settings
@@ -293,10 +297,10 @@ class PoseRBPF:
         return torch.cat([self._encode_chunk(roi_tensor(rois[i : i + ENCODE_CHUNK])) for i in range(0, len(rois), ENCODE_CHUNK)])
 
     def _encode_chunk(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.settings.encoder_bf16:
+        if not self._bf16:
             return self.net.encode(x)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            codes = self.net.encode(x.contiguous(memory_format=torch.channels_last)).float()
+        with autocast("bf16"):
+            codes = self.net.encode(x).float()
         return torch.nn.functional.normalize(codes, dim=1)
 
     def _cells_with_mass(self) -> torch.Tensor | None:
