@@ -45,9 +45,9 @@ from selfpose.estimation.tracking import PoseTracker, TrackSettings
 from selfpose.evaluate.estimation import match_truth
 from selfpose.machine import describe
 from selfpose.objects.catalog import Catalog
+from selfpose.precision import cpu_has_bf16
 from selfpose.render.renderer import Renderer
 from selfpose.train.perception import load_perception
-from selfpose.train.precision import cpu_has_bf16
 from selfpose.train.profiles import get_profile
 from selfpose.world.config import WorldConfig
 from selfpose.world.factory import make_world

@@ -149,7 +149,7 @@ def host_reference(models, renderer) -> dict:
     import torch
 
     from selfpose.perception.segmentation import SegmentationNet, segmentation_loss
-    from selfpose.train.precision import autocast, channels_last, resolve
+    from selfpose.precision import autocast, channels_last, resolve
     from selfpose.train.profiles import SegmentationTraining
     from selfpose.train.segmentation import net_config, scene_batches
 

@@ -804,7 +804,7 @@ def test_the_filter_encodes_its_rois_in_bfloat16_only_where_the_cpu_has_it_and_l
     import torch
 
     from selfpose.estimation.rbpf import FilterSettings, PoseRBPF
-    from selfpose.train.precision import cpu_has_bf16, resolve
+    from selfpose.precision import cpu_has_bf16, resolve
 
     model, net, book, _, camera = objects["cracker_box"]
     rois = np.random.default_rng(3).integers(0, 256, (40, 32, 32, 3), dtype=np.uint8)

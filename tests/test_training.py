@@ -18,9 +18,9 @@ from selfpose.perception.codebook import build_codebook, rotate_in_plane
 from selfpose.perception.models import load_autoencoder, load_segmentation
 from selfpose.perception.rotation_grid import RotationGrid
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, predict, segmentation_loss
+from selfpose.precision import cpu_has_bf16, resolve
 from selfpose.rotations import rot_z
 from selfpose.train.autoencoder import train_autoencoder
-from selfpose.train.precision import cpu_has_bf16, resolve
 from selfpose.train.profiles import AutoencoderTraining, SegmentationTraining
 from selfpose.train.segmentation import SceneBatches, batch_tensors, rotate_batch, train_segmentation
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from selfpose.train.precision import cpu_has_bf16
+from selfpose.precision import cpu_has_bf16
 
 
 def cpu_model() -> str:

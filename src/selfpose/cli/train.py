@@ -32,7 +32,7 @@ def _overridden(cfg, steps: int | None, precision: str | None):
     """A training config with the command line's overrides."""
     from dataclasses import replace
 
-    from selfpose.train.precision import resolve
+    from selfpose.precision import resolve
 
     if precision is not None:
         try:

@@ -48,8 +48,8 @@ from selfpose.perception.autoencoder import Autoencoder
 from selfpose.perception.codebook import Codebook
 from selfpose.perception.depth_codebook import DepthCodebook
 from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_rotation, roi_tensor
+from selfpose.precision import autocast, resolve
 from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
-from selfpose.train.precision import autocast, resolve
 
 # RoIs per encoder call: a global step's 900 RoIs in one call took 0.50 s, in chunks of 150 0.35 s with the same
 # codes (64-px RoIs, Intel Xeon, 2 cores): the activations of smaller batches stay in the caches
@@ -76,7 +76,7 @@ class FilterSettings:
     depth_sigma_m: float = 0.01  # width of the depth likelihood (mean |Δ depth|)
     depth_clip_m: float = 0.04  # per-pixel depth differences are clipped at this (occluders, holes)
     depth_top_k: int = 8  # rotations per particle whose depth is compared
-    encoder_precision: str = "auto"  # the particles' RoI encodings: "auto" bfloat16 autocast where the CPU has it natively, else float32 (selfpose.train.precision)
+    encoder_precision: str = "auto"  # the particles' RoI encodings: "auto" bfloat16 autocast where the CPU has it natively, else float32 (selfpose.precision)
     prior_floor: float = 1e-9  # the likelihood is computed only on grid cells whose prior reaches this share of the largest (0: every cell)
     global_particles: int = 900  # global initialization: particles spread over the image
     global_steps: int = 6

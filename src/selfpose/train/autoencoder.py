@@ -14,8 +14,8 @@ from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder, bootstrapped_l2
 from selfpose.perception.models import AUTOENCODER_KIND
 from selfpose.perception.roi import roi_tensor
+from selfpose.precision import channels_last, resolve
 from selfpose.train.loop import run_training, synthetic_provenance
-from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining
 from selfpose.train.store import network_dir
 

@@ -40,8 +40,8 @@ from selfpose.perception.codebook import weights_hash
 from selfpose.perception.models import AUTOENCODER_KIND, SEGMENTATION_KIND, autoencoder_codebook
 from selfpose.perception.roi import RoiCamera, roi_rotation, roi_tensor
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, segmentation_loss, with_added_classes
+from selfpose.precision import channels_last, resolve
 from selfpose.train.loop import run_training
-from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import AutoencoderTraining, FinetuneSettings, Profile, SegmentationTraining
 from selfpose.train.registry import ModelSet, register, segmentation_scenes
 from selfpose.train.segmentation import BACKGROUND_WEIGHT, batch_tensors

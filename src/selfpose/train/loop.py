@@ -16,8 +16,8 @@ from typing import Any
 import torch
 
 from selfpose.perception.checkpoint import Checkpoint, load_checkpoint, load_state, save_checkpoint
+from selfpose.precision import autocast
 from selfpose.train.log import TrainingLog
-from selfpose.train.precision import autocast
 from selfpose.train.prefetch import Prefetcher, SourceFactory
 
 
@@ -56,7 +56,7 @@ def run_training(
     training left to do: in this process with ``renderer``, or, with
     ``prefetch``, in a worker process that makes the next batches while a step
     trains (same batches, less idle CPU). ``loss`` turns a batch into losses.
-    ``precision`` is a resolved :mod:`selfpose.train.precision` (``"bf16"`` runs
+    ``precision`` is a resolved :mod:`selfpose.precision` (``"bf16"`` runs
     each step under autocast with the network in channels-last order; losses
     come back in float32). ``provenance`` (parent weights, data) is recorded in
     the checkpoint (:mod:`selfpose.perception.checkpoint`). The loss log is ``<kind>_log.jsonl`` and the curves

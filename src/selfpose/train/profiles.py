@@ -26,7 +26,7 @@ class SegmentationTraining:
     reuse_rotated: bool = False  # each rendered scene also serves, turned by 180°, in the next step (half the rendering)
     half_resolution_loss: bool = False  # losses on the network's half-resolution grid: no upsampling in training
     checkpoint_every: int = 250
-    precision: str = "auto"  # selfpose.train.precision: bfloat16 autocast where the hardware has it
+    precision: str = "auto"  # selfpose.precision: bfloat16 autocast where the hardware has it
     prefetch: bool = True  # render the next batches in a worker process while a step trains (same batches)
     synthetic: SyntheticConfig = SyntheticConfig()
 

@@ -14,8 +14,8 @@ from selfpose.objects.model import ObjectModel
 from selfpose.perception.hough import centre_direction_field
 from selfpose.perception.models import SEGMENTATION_KIND
 from selfpose.perception.segmentation import SegmentationNet, SegmentationNetConfig, halve_targets, network_input, segmentation_loss
+from selfpose.precision import channels_last, resolve
 from selfpose.train.loop import run_training, synthetic_provenance
-from selfpose.train.precision import channels_last, resolve
 from selfpose.train.profiles import SegmentationTraining
 from selfpose.train.store import network_dir
 

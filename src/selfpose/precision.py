@@ -1,4 +1,4 @@
-"""Numeric precision of training: float32, or bfloat16 mixed precision where the hardware has it.
+"""Numeric precision of training and of the particle filter: float32, or bfloat16 mixed precision where the hardware has it.
 
 With ``"auto"``, training uses bfloat16 autocast (weights, optimizer state and
 losses stay float32) on CPUs with native bfloat16 (AVX512-BF16 / AMX) and on
