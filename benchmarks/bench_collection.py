@@ -185,14 +185,18 @@ def tracking(args, perception, catalog, renderer) -> dict:
             frames.append((f, world.oracle.truth(f)))
         start = _true_start(world, perception, names, frames[0][0])
         gate_only = PoseInitializer(perception, InitSettings(refinement=False), renderer=renderer)
+        extra = [gate_only]
         variants = [("fk_only", init, TrackSettings(filter_step=False, verify=False)),
                     ("filter", init, TrackSettings(verify=False, follow_refinement=False)),
                     ("filter_verified_uncarried", init, TrackSettings(carry_verified=False)),  # the tracker before the carried pose competed
                     ("filter_gated_carried", gate_only, TrackSettings()),  # no SDF refinement: the gate alone picks
                     ("filter_verified_carried", init, TrackSettings())]  # the default: what collection runs
         if cpu_has_bf16():  # the RoIs are encoded in bfloat16 here by default: the same in float32
-            variants += [("filter_fp32", init, TrackSettings(verify=False, follow_refinement=False, encoder_precision="fp32")),
-                         ("filter_verified_carried_fp32", init, TrackSettings(encoder_precision="fp32"))]
+            base = InitSettings()
+            fp32 = PoseInitializer(perception, replace(base, filter=replace(base.filter, encoder_precision="fp32")), renderer=renderer)
+            extra.append(fp32)
+            variants += [("filter_fp32", fp32, TrackSettings(verify=False, follow_refinement=False)),
+                         ("filter_verified_carried_fp32", fp32, TrackSettings())]
         for label, initializer, settings in variants:
             tracker = PoseTracker(initializer, settings, seed=1)
             tracker.start(start, frames[0][0].K, frames[0][0].T_base_cam)
@@ -216,7 +220,8 @@ def tracking(args, perception, catalog, renderer) -> dict:
                 "accepted": round(float(np.mean(accepted)), 3) if settings.verify else None,
                 "carried_won": round(float(np.mean(carried)), 3) if settings.verify else None,
             }
-        gate_only.close()
+        for initializer in extra:
+            initializer.close()
     return out
 
 

@@ -6,7 +6,7 @@ CUDA devices that support it, and float32 elsewhere: on the 2-core development
 machine bfloat16 with channels-last tensors trains the segmentation network
 1.75× and the auto-encoders 1.2–1.9× faster. Codebooks and the gate's
 encodings stay float32, so a codebook does not depend on where it was built
-and the gate judges in the precision the codebook holds; the particle filter's
+and the gate's verdict does not move with the CPU; the particle filter's
 RoI encodings (hundreds per step) use the same ``"auto"`` rule
 (:attr:`selfpose.estimation.rbpf.FilterSettings.encoder_precision`).
 """

@@ -94,7 +94,6 @@ class TrackSettings:
     filter_step: bool = True  # False: forward kinematics alone (no image), for measuring drift
     verify: bool = True  # refine and evaluate every frame (the collection loop needs it; speed benchmarks may not)
     follow_refinement: bool = True  # an accepted refinement moves the particles by its correction
-    encoder_precision: str = "auto"  # the particles' RoI encodings (see FilterSettings.encoder_precision)
     carry_verified: bool = True  # the last verified pose, moved by forward kinematics, competes with the filter's every frame
     switch_margin_m: float = 0.001  # the filter's passed pose replaces a passed carried one only with a depth error lower by this
     carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
@@ -157,7 +156,7 @@ class PoseTracker:
         self.tracks: dict[str, Track] = {}
         self._T_base_cam: np.ndarray | None = None
         # ΣR is the rotation noise between frames: no extra blur at resampling (that one is for steps on one image)
-        self._filter_settings = replace(initializer.settings.filter, particles=settings.particles, rotation_blur_passes=0, encoder_precision=settings.encoder_precision)
+        self._filter_settings = replace(initializer.settings.filter, particles=settings.particles, rotation_blur_passes=0)  # the initializer's encoder precision
         self._starts = 0
 
     def start(self, poses: Sequence[ObjectPose], K: np.ndarray, T_base_cam: np.ndarray) -> None:
