@@ -212,6 +212,46 @@ def test_resampling_blurs_each_parent_once_and_its_copies_share_the_result():
     assert torch.equal(f.rotations, smooth_rotations(before[torch.from_numpy(idx)], GRID.shape, 1))
 
 
+
+def test_blurring_in_chunks_gives_each_distribution_what_blurring_it_alone_gives(monkeypatch):
+    """The blur runs ``STEP_CHUNK`` distributions at a time: rows of several chunks, and a last short one, come out as each alone."""
+    import torch
+
+    import selfpose.estimation.rbpf as rbpf
+
+    monkeypatch.setattr(rbpf, "STEP_CHUNK", 3)
+    gen = torch.Generator().manual_seed(7)
+    d = torch.rand(8, GRID.size, generator=gen) ** 4
+    d /= d.sum(1, keepdim=True)
+    for passes, side in ((1, 0.25), (2, 0.15)):
+        together = smooth_rotations(d, GRID.shape, passes, side)
+        assert torch.equal(together, torch.cat([smooth_rotations(d[i : i + 1], GRID.shape, passes, side) for i in range(len(d))]))
+
+
+@pytest.mark.parametrize("use_depth", [False, True])
+def test_a_step_in_chunks_of_particles_gives_what_one_chunk_gives(renderer, objects, monkeypatch, use_depth):
+    """Everything after the similarities is per particle: many chunks (one short) give the posterior, weights and estimate of one."""
+    import torch
+
+    import selfpose.estimation.rbpf as rbpf
+
+    model, net, book, depth_book, camera = objects["cracker_box"]
+    T = TRUE["cracker_box"]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+    u, v = project(K, T[:3, 3][None])[0]
+    runs = []
+    for chunk in (1000, 7):
+        monkeypatch.setattr(rbpf, "STEP_CHUNK", chunk)
+        f = PoseRBPF(net, book, camera, FilterSettings(particles=40, use_depth=use_depth, seed=3), depth_codebook=depth_book, diameter=model.diameter)
+        f.init_around((u, v), depth, fallback_z=0.5)
+        steps = [f.step(rgb, depth, K, mask, resample=i < 2) for i in range(3)]  # RGB-D: the third on priors with mass on few cells (the sparse path)
+        runs.append((steps, f.rotations, f.weights))
+    (a, rot_a, w_a), (b, rot_b, w_b) = runs
+    assert torch.equal(rot_a, rot_b) and np.array_equal(w_a, w_b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.T_cam_obj, y.T_cam_obj)
+
+
 # -- the initialization loop -------------------------------------------------------------------
 
 

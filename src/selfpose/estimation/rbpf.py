@@ -56,6 +56,10 @@ from selfpose.rotations import matrix_to_quaternion, quaternion_to_matrix, rotat
 ENCODE_CHUNK = 150
 
 
+# particles per pass of a step after the similarities: 16 × 23,328 cells × 4 bytes (1.5 MB) stay in a core's L2 cache
+# through the likelihood, the prior, the depth and the normalization, where whole-tensor passes went to memory each time
+STEP_CHUNK = 16
+
 LIKELIHOOD_EXPONENT_FLOOR = -87.0  # the likelihood's exponent is floored here (see PoseRBPF._likelihood)
 
 
@@ -238,6 +242,10 @@ class PoseRBPF:
         ``mask`` (H, W) bool is the object's segmentation (None: the RoIs are
         masked by depth around each particle's z instead, for global search
         when segmentation found nothing).
+
+        Everything after the similarities is per particle, so it runs ``STEP_CHUNK``
+        particles at a time, each pass over a chunk in the caches (the posterior is
+        written into the similarities' memory); the same numbers as whole-tensor passes.
         """
         if len(self.uvz) == 0:
             raise RuntimeError("initialize the particles first (init_around or init_global)")
@@ -246,26 +254,30 @@ class PoseRBPF:
         sim = codes @ self._codes.T  # (N, G) cosine similarities
         self.last_score = float(sim.max())
         empty = torch.from_numpy(masks.reshape(len(masks), -1).sum(1) < 0.02 * masks[0].size)
-        cells = self._cells_with_mass()
-        if cells is None:
-            lik = self._likelihood(sim)
-            lik[empty] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
-            post = lik.mul_(self.rotations)
-        else:  # the prior is (numerically) zero elsewhere: so is the posterior
-            top = float(self.last_score)
-            lik = self._likelihood(sim[:, cells], top)
-            lik[empty] = 1e-6
-            post = torch.zeros_like(self.rotations)
-            post[:, cells] = lik.mul_(self.rotations[:, cells])
-        if self.settings.use_depth:
-            post = self._depth_update(post, depth, K, mask)
-        total = post.sum(1)
-        w = post.max(1).values / self.rotations.max(1).values.clamp_min(1e-30) if self.settings.particle_weight == "max" else total
-        post /= total.clamp_min(1e-30)[:, None]
+        cells = self._cells_with_mass()  # None: every cell; else the prior is (numerically) zero elsewhere, so is the posterior
+        depth_terms = self._depth_terms(depth, K, mask) if self.settings.use_depth else None
+        by_max = self.settings.particle_weight == "max"
+        w = torch.empty(len(sim))
+        for start in range(0, len(sim), STEP_CHUNK):
+            rows = slice(start, start + STEP_CHUNK)
+            prior, post = self.rotations[rows], sim[rows]
+            if cells is None:
+                lik = self._likelihood(post, self.last_score)  # in place
+                lik[empty[rows]] = 1e-6  # a RoI with (almost) nothing of the object in it explains nothing
+                lik.mul_(prior)
+            else:
+                lik = self._likelihood(post[:, cells], self.last_score)
+                lik[empty[rows]] = 1e-6
+                post.zero_()[:, cells] = lik.mul_(prior[:, cells])
+            if depth_terms is not None:
+                self._depth_factor(post, rows, depth_terms)
+            total = post.sum(1)
+            w[rows] = post.max(1).values / prior.max(1).values.clamp_min(1e-30) if by_max else total
+            post /= total.clamp_min(1e-30)[:, None]
         weights = self.weights * w.double().numpy()
         total = weights.sum()
         self.weights = weights / total if total > 0 and np.isfinite(total) else np.full(len(weights), 1.0 / len(weights))
-        self.rotations = post
+        self.rotations = sim
         self._copies = None
         estimate = self.estimate(K)
         if resample:
@@ -324,28 +336,36 @@ class PoseRBPF:
         exponent = sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5)
         return exponent.clamp_min_(LIKELIHOOD_EXPONENT_FLOOR).exp_()
 
-    def _depth_update(self, post: torch.Tensor, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> torch.Tensor:
-        """Multiply each particle's best rotations by a depth likelihood from the depth codebook."""
-        s, book = self.settings, self.depth_codebook
-        cam = self.camera
-        idx = book.sample_indices()
+    def _depth_terms(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Per particle, the depth codebook's sample pixels of its RoI: (observed depth − the particle's z, valid) (N, P)."""
+        cam, idx = self.camera, self.depth_codebook.sample_indices()
         n_p = len(self.uvz)
         observed = cam.crop_many(depth, K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx].astype(np.float32)
         valid = observed > 0
         if mask is not None:
             valid &= cam.crop_many(mask.astype(np.uint8), K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx] > 0
-        obs_off = observed - self.uvz[:, 2:3].astype(np.float32)  # (N, P)
+        return observed - self.uvz[:, 2:3].astype(np.float32), valid
+
+    def _depth_factor(self, post: torch.Tensor, rows: slice, terms: tuple[np.ndarray, np.ndarray]) -> None:
+        """Multiply, in place, the posteriors ``post`` of particles ``rows`` by a depth likelihood at each one's best rotations.
+
+        Their ``depth_top_k`` best rotations' depths (from the depth codebook) are compared with the
+        observed depth in the RoI (``terms``: :meth:`_depth_terms`); every other rotation gets the worst
+        likelihood seen among them.
+        """
+        s, book = self.settings, self.depth_codebook
+        obs_off, valid = terms[0][rows], terms[1][rows]
         k = min(s.depth_top_k, post.shape[1])
-        top = post.topk(k, dim=1).indices.numpy()  # (N, k)
-        rend = book.offsets[top].astype(np.float32)  # (N, k, P)
+        top = post.topk(k, dim=1).indices  # (n, k)
+        rend = book.offsets[top.numpy()].astype(np.float32)  # (n, k, P)
         both = valid[:, None, :] & np.isfinite(rend)
         diff = np.minimum(np.abs(np.nan_to_num(rend) - obs_off[:, None, :]), s.depth_clip_m)
         n = both.sum(2)
         mean = np.where(n > 0, (diff * both).sum(2) / np.maximum(n, 1), s.depth_clip_m)
-        lik = np.exp(-0.5 * (mean / s.depth_sigma_m) ** 2).astype(np.float32)  # (N, k)
-        factor = torch.from_numpy(lik.min(1, keepdims=True)).expand_as(post).clone()  # outside the top k: the worst seen
-        factor.scatter_(1, torch.from_numpy(top), torch.from_numpy(lik))
-        return post * factor
+        lik = torch.from_numpy(np.exp(-0.5 * (mean / s.depth_sigma_m) ** 2).astype(np.float32))  # (n, k)
+        best = post.gather(1, top)
+        post.mul_(lik.min(1, keepdim=True).values)  # outside the top k: the worst seen
+        post.scatter_(1, top, best.mul_(lik))
 
     # -- estimate and resampling ---------------------------------------------------------------
 
@@ -401,32 +421,38 @@ def smooth_rotations(dist: torch.Tensor, shape: tuple[int, int, int], passes: in
     σ = 0.71 cells (``passes`` of them: σ = √(passes/2)); see :func:`blur_for_sigma`.
     Azimuth and in-plane rotation wrap around; elevation is clamped at the poles.
     Each distribution still sums to 1. (A separable conv3d did the same 20× slower on the CPU.)
+    The distributions are blurred ``STEP_CHUNK`` at a time (each is blurred alone), so the passes stay in the caches.
     """
     if passes == 0:
         return dist
     n = dist.shape[0]
-    v = dist.reshape(n, *shape)
-    pair = torch.empty_like(v)  # lo + hi: the two neighbours along the axis, summed in place (no rolled copies)
-    buffers = (torch.empty_like(v), torch.empty_like(v))  # each blur writes into the one it does not read (never into ``dist``)
-    for k in range(3 * passes):
-        axis, wrap = ((1, False), (2, True), (3, True))[k % 3]
-        out = buffers[k % 2]
-        m = v.shape[axis]
+    out = torch.empty_like(dist)
+    chunk = max(1, min(n, STEP_CHUNK))
+    pair = torch.empty((chunk, *shape), dtype=dist.dtype)  # lo + hi: the two neighbours along the axis, summed in place (no rolled copies)
+    buffers = (torch.empty_like(pair), torch.empty_like(pair))  # each blur writes into the one it does not read (never into ``dist``)
+    for start in range(0, n, chunk):
+        rows = min(chunk, n - start)
+        v = dist[start : start + rows].reshape(rows, *shape)
+        for k in range(3 * passes):
+            axis, wrap = ((1, False), (2, True), (3, True))[k % 3]
+            into, p = buffers[k % 2][:rows], pair[:rows]
+            m = v.shape[axis]
 
-        def at(t, start, length, axis=axis):
-            return t.narrow(axis, start, length)
+            def at(t, begin, length, axis=axis):
+                return t.narrow(axis, begin, length)
 
-        torch.add(at(v, 0, m - 2), at(v, 2, m - 2), out=at(pair, 1, m - 2))
-        if wrap:
-            torch.add(at(v, m - 1, 1), at(v, 1, 1), out=at(pair, 0, 1))
-            torch.add(at(v, m - 2, 1), at(v, 0, 1), out=at(pair, m - 1, 1))
-        else:  # clamped: the edge cell is its own outer neighbour
-            torch.add(at(v, 0, 1), at(v, 1, 1), out=at(pair, 0, 1))
-            torch.add(at(v, m - 2, 1), at(v, m - 1, 1), out=at(pair, m - 1, 1))
-        torch.mul(v, 1.0 - 2.0 * side, out=out)
-        v = out.add_(pair.mul_(side))
-    flat = v.reshape(n, -1)
-    return flat / flat.sum(1, keepdim=True).clamp_min(1e-30)
+            torch.add(at(v, 0, m - 2), at(v, 2, m - 2), out=at(p, 1, m - 2))
+            if wrap:
+                torch.add(at(v, m - 1, 1), at(v, 1, 1), out=at(p, 0, 1))
+                torch.add(at(v, m - 2, 1), at(v, 0, 1), out=at(p, m - 1, 1))
+            else:  # clamped: the edge cell is its own outer neighbour
+                torch.add(at(v, 0, 1), at(v, 1, 1), out=at(p, 0, 1))
+                torch.add(at(v, m - 2, 1), at(v, m - 1, 1), out=at(p, m - 1, 1))
+            torch.mul(v, 1.0 - 2.0 * side, out=into)
+            v = into.add_(p.mul_(side))
+        flat = v.reshape(rows, -1)
+        torch.div(flat, flat.sum(1, keepdim=True).clamp_min(1e-30), out=out[start : start + rows])
+    return out
 
 
 def blur_for_sigma(sigma_rad: float, step_rad: float) -> tuple[int, float]:
