@@ -235,13 +235,34 @@ class PoseRBPF:
 
     # -- one step ----------------------------------------------------------------------------------
 
-    @torch.no_grad()
     def step(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, resample: bool = True) -> FilterEstimate:
         """One filter update on an image; returns the estimate (before resampling).
 
         ``mask`` (H, W) bool is the object's segmentation (None: the RoIs are
         masked by depth around each particle's z instead, for global search
         when segmentation found nothing).
+        """
+        self._update(rgb, depth, K, mask)
+        estimate = self.estimate(K)
+        if resample:
+            self._resample()
+        return estimate
+
+    def run(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, steps: int | None = None) -> FilterEstimate:
+        """K steps on the same image (the last one without resampling, so the estimate keeps every particle).
+
+        Only the last step's estimate is made: an estimate changes nothing in the filter.
+        """
+        steps = steps or self.settings.steps
+        for i in range(steps):
+            self._update(rgb, depth, K, mask)
+            if i + 1 < steps:
+                self._resample()
+        return self.estimate(K)
+
+    @torch.no_grad()
+    def _update(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> None:
+        """The weights and rotation posteriors of every particle on an image (a step before its estimate and resampling).
 
         Everything after the similarities is per particle, so it runs ``STEP_CHUNK``
         particles at a time, each pass over a chunk in the caches (the posterior is
@@ -279,17 +300,6 @@ class PoseRBPF:
         self.weights = weights / total if total > 0 and np.isfinite(total) else np.full(len(weights), 1.0 / len(weights))
         self.rotations = sim
         self._copies = None
-        estimate = self.estimate(K)
-        if resample:
-            self._resample()
-        return estimate
-
-    def run(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, steps: int | None = None) -> FilterEstimate:
-        """K steps on the same image (the last one without resampling, so the estimate keeps every particle)."""
-        steps = steps or self.settings.steps
-        for i in range(steps):
-            est = self.step(rgb, depth, K, mask, resample=i + 1 < steps)
-        return est
 
     def _rois(self, rgb, depth, K, mask) -> tuple[np.ndarray, np.ndarray]:
         """RGB RoIs (N, S, S, 3) uint8 as the auto-encoder takes them and their masks (N, S, S) bool."""
