@@ -147,43 +147,39 @@ class SignedDistanceField:
 
     def _evaluate(self, points: np.ndarray, with_gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        last = np.asarray(self.shape, dtype=np.float64) - 1
+        nx, ny, nz = self.values.shape
         g = (p - self.origin) / self.voxel  # continuous grid coordinates
-        gc = np.clip(g, 0.0, last)
+        gc = np.minimum(np.maximum(g, 0.0), (nx - 1.0, ny - 1.0, nz - 1.0))  # clamped to the grid box
         outside = (g - gc) * self.voxel  # metres from the grid box to the point, per axis
-        cell = np.minimum(gc.astype(np.int64), (last - 1).astype(np.int64))  # gc >= 0, so astype is floor
+        cell = np.minimum(gc.astype(np.int64), (nx - 2, ny - 2, nz - 2))  # gc >= 0, so astype is floor
         f = gc - cell
-        nx, ny, nz = self.shape
         base = (cell[:, 0] * ny + cell[:, 1]) * nz + cell[:, 2]
-        flat = self.values.reshape(-1)
         sx, sy = ny * nz, nz
-        c000, c001 = flat[base], flat[base + 1]
-        c010, c011 = flat[base + sy], flat[base + sy + 1]
-        c100, c101 = flat[base + sx], flat[base + sx + 1]
-        c110, c111 = flat[base + sx + sy], flat[base + sx + sy + 1]
+        # the cell's 8 corners (8, N), in the order c000 c001 c010 c011 c100 c101 c110 c111 (x, y, z bits)
+        c = self.values.reshape(-1)[base + np.array([0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1])[:, None]]
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        # Interpolate along z, then y, then x; keep the partial differences for the gradient.
-        dz00, dz01, dz10, dz11 = c001 - c000, c011 - c010, c101 - c100, c111 - c110
-        c00, c01 = c000 + fz * dz00, c010 + fz * dz01
-        c10, c11 = c100 + fz * dz10, c110 + fz * dz11
-        dy0, dy1 = c01 - c00, c11 - c10
-        c0, c1 = c00 + fy * dy0, c10 + fy * dy1
-        value = c0 + fx * (c1 - c0)
+        # Interpolate along z, then y, then x (the corner pairs as rows, each step one operation); keep the
+        # partial differences for the gradient.
+        dz = c[1::2] - c[0::2]  # dz00, dz01, dz10, dz11
+        cz = c[0::2] + fz * dz  # c00, c01, c10, c11
+        dy = cz[1::2] - cz[0::2]  # dy0, dy1
+        cy = cz[0::2] + fy * dy  # c0, c1
+        dx = cy[1] - cy[0]
         off = np.sqrt(np.einsum("ij,ij->i", outside, outside))
-        value = value + off
+        value = cy[0] + fx * dx + off
         if not with_gradient:
             return value, None
         grad = np.empty_like(p)
-        grad[:, 0] = c1 - c0
-        grad[:, 1] = dy0 + fx * (dy1 - dy0)
-        dz0 = dz00 + fy * (dz01 - dz00)
-        dz1 = dz10 + fy * (dz11 - dz10)
-        grad[:, 2] = dz0 + fx * (dz1 - dz0)
+        grad[:, 0] = dx
+        grad[:, 1] = dy[0] + fx * (dy[1] - dy[0])
+        dzy = dz[0::2] + fy * (dz[1::2] - dz[0::2])  # dz0, dz1
+        grad[:, 2] = dzy[0] + fx * (dzy[1] - dzy[0])
         grad /= self.voxel
         clamped = outside != 0.0
-        grad[clamped] = 0.0  # the interpolant does not change along a clamped axis
-        away = off > 0.0
-        grad[away] += outside[away] / off[away, None]
+        if clamped.any():  # points outside the grid box
+            grad[clamped] = 0.0  # the interpolant does not change along a clamped axis
+            away = off > 0.0
+            grad[away] += outside[away] / off[away, None]
         return value, grad
 
 
