@@ -270,13 +270,13 @@ class PoseRBPF:
         """
         if len(self.uvz) == 0:
             raise RuntimeError("initialize the particles first (init_around or init_global)")
-        rois, masks = self._rois(rgb, depth, K, mask)
+        rois, masks, roi_depth = self._rois(rgb, depth, K, mask)
         codes = self._encode(rois)
         sim = codes @ self._codes.T  # (N, G) cosine similarities
         self.last_score = float(sim.max())
         empty = torch.from_numpy(masks.reshape(len(masks), -1).sum(1) < 0.02 * masks[0].size)
         cells = self._cells_with_mass()  # None: every cell; else the prior is (numerically) zero elsewhere, so is the posterior
-        depth_terms = self._depth_terms(depth, K, mask) if self.settings.use_depth else None
+        depth_terms = self._depth_terms(depth, K, mask, masks, roi_depth) if self.settings.use_depth else None
         by_max = self.settings.particle_weight == "max"
         w = torch.empty(len(sim))
         for start in range(0, len(sim), STEP_CHUNK):
@@ -301,18 +301,23 @@ class PoseRBPF:
         self.rotations = sim
         self._copies = None
 
-    def _rois(self, rgb, depth, K, mask) -> tuple[np.ndarray, np.ndarray]:
-        """RGB RoIs (N, S, S, 3) uint8 as the auto-encoder takes them and their masks (N, S, S) bool."""
+    def _rois(self, rgb, depth, K, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """RGB RoIs (N, S, S, 3) uint8 as the auto-encoder takes them, their masks (N, S, S) bool and, where the
+        masks came from depth (no segmentation), the depth RoIs (N, S, S) (else None)."""
         cam = self.camera
+        d = None
         if mask is not None:
             m = cam.crop_many(mask.astype(np.uint8), K, self.uvz, nearest=True) > 0
         else:
             # no segmentation: keep what lies within the object's radius of each particle's depth
             d = cam.crop_many(depth, K, self.uvz, nearest=True)
-            m = (d > 0) & (np.abs(d - self.uvz[:, 2, None, None]) < 0.6 * self.diameter)
+            m = np.empty(d.shape, bool)
+            for start in range(0, len(d), STEP_CHUNK):  # in chunks: the float64 differences stay in the caches
+                rows = slice(start, start + STEP_CHUNK)
+                np.logical_and(d[rows] > 0, np.abs(d[rows] - self.uvz[rows, 2, None, None]) < 0.6 * self.diameter, out=m[rows])
         rois = cam.crop_many(rgb, K, self.uvz)
         rois *= m[..., None]  # 0 outside the mask (a product: boolean indexing is slower)
-        return rois, m
+        return rois, m, d
 
     def _encode(self, rois: np.ndarray) -> torch.Tensor:
         """Unit codes (N, D) float32 of RoIs (N, S, S, 3) uint8, ``ENCODE_CHUNK`` RoIs per call."""
@@ -346,14 +351,21 @@ class PoseRBPF:
         exponent = sim.mul_(-1.0 / (top * self.settings.likelihood_width)).add_(1.0 / self.settings.likelihood_width).square_().mul_(-0.5)
         return exponent.clamp_min_(LIKELIHOOD_EXPONENT_FLOOR).exp_()
 
-    def _depth_terms(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Per particle, the depth codebook's sample pixels of its RoI: (observed depth − the particle's z, valid) (N, P)."""
-        cam, idx = self.camera, self.depth_codebook.sample_indices()
+    def _depth_terms(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, roi_masks: np.ndarray,
+                     roi_depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Per particle, the depth codebook's sample pixels of its RoI: (observed depth − the particle's z, valid) (N, P).
+
+        ``roi_masks``, ``roi_depth``: what :meth:`_rois` cut (the segmentation's RoIs where ``mask`` is given; the
+        depth RoIs where it is not), not cut twice.
+        """
+        idx = self.depth_codebook.sample_indices()
         n_p = len(self.uvz)
-        observed = cam.crop_many(depth, K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx].astype(np.float32)
+        if roi_depth is None:
+            roi_depth = self.camera.crop_many(depth, K, self.uvz, nearest=True)
+        observed = roi_depth.reshape(n_p, -1)[:, idx].astype(np.float32)
         valid = observed > 0
         if mask is not None:
-            valid &= cam.crop_many(mask.astype(np.uint8), K, self.uvz, nearest=True).reshape(n_p, -1)[:, idx] > 0
+            valid &= roi_masks.reshape(n_p, -1)[:, idx]
         return observed - self.uvz[:, 2:3].astype(np.float32), valid
 
     def _depth_factor(self, post: torch.Tensor, rows: slice, terms: tuple[np.ndarray, np.ndarray]) -> None:
