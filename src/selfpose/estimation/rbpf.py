@@ -428,10 +428,18 @@ class PoseRBPF:
         self.uvz = self.uvz[idx] + np.column_stack([self.rng.normal(0, s.uv_noise_px, (n, 2)), self.rng.normal(0, s.z_noise_m, n)])
         self.uvz[:, 2] = np.maximum(self.uvz[:, 2], 0.05)
         # particles with one parent share one distribution: it is blurred once (the blur is per row), and the
-        # motion update works on the parents only
-        parents, rows = np.unique(idx, return_inverse=True)
-        blurred = smooth_rotations(self.rotations[torch.from_numpy(parents)], self.grid.shape, s.rotation_blur_passes)
-        self.rotations = blurred[torch.from_numpy(rows)]
+        # motion update works on the parents only. ``idx`` is sorted, so a parent's copies are consecutive rows:
+        # the parents are blurred ``STEP_CHUNK`` at a time and each chunk written straight to its copies' rows
+        parents, counts = np.unique(idx, return_counts=True)
+        out = torch.empty((n, self.grid.size), dtype=self.rotations.dtype)
+        row = 0
+        for start in range(0, len(parents), STEP_CHUNK):
+            chunk = slice(start, start + STEP_CHUNK)
+            blurred = smooth_rotations(self.rotations[torch.from_numpy(parents[chunk])], self.grid.shape, s.rotation_blur_passes)
+            copies = int(counts[chunk].sum())
+            out[row : row + copies] = blurred.repeat_interleave(torch.from_numpy(counts[chunk]), dim=0, output_size=copies)
+            row += copies
+        self.rotations = out
         self.weights = np.full(n, 1.0 / n)
         self._copies = idx
 
