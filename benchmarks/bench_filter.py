@@ -12,8 +12,10 @@ the RGB-D filter's settings:
   ``global_steps`` steps, no mask);
 - ``detection``: an initialization around the true centre's pixel (``particles``
   particles, ``steps`` steps, the object's true mask standing in for its segmentation);
-- ``tracking``: one step of 100 particles started around the true pose (``init_at``),
-  as a tracked object's filter steps.
+- ``tracking``: 100 particles started around the true pose (``init_at``) and stepped
+  once, as a tracked object's filter starts again and steps.
+
+Every timing includes making the filter (its codebooks are loaded before).
 
 Each run is repeated ``--repeats`` times from the same seed; the medians are of
 wall time, and the figures say whether every repeat gave the same pose. The oracle gives the masks and centres,
