@@ -57,7 +57,8 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=6)
     ap.add_argument("--objects-per-scene", type=int, default=5)
     ap.add_argument("--trials", type=int, default=None, help="stop after this many trials per set")
-    ap.add_argument("--budget", type=float, default=45.0, help="seconds of wall clock to initialize one object")
+    ap.add_argument("--budget", type=float, default=45.0, help="seconds of wall clock to initialize the target")
+    ap.add_argument("--obstacle-budget", type=float, default=10.0, help="seconds of each neighbour's initialization per call")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="run folder: writes results/grasping.json")
     ap.add_argument("--truth", action="store_true", help="also a row with true poses (the world's oracle as the estimator): the trials' ceiling")
@@ -68,6 +69,7 @@ def main() -> None:
     profile = get_profile(args.profile)
     catalog = Catalog()
     settings = GraspingSettings(scenes=args.scenes, objects_per_scene=args.objects_per_scene, trials=args.trials, init_budget_s=args.budget,
+                                obstacle_budget_s=args.obstacle_budget,
                                 seed=args.seed, objects=tuple(profile.objects))
     results = []
 

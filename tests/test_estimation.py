@@ -328,6 +328,22 @@ def test_an_object_out_of_view_fails_with_a_reason_and_the_other_is_still_found(
     assert can.method == "global"
 
 
+def test_a_budget_of_its_own_ends_one_objects_attempts_and_leaves_the_others(renderer, objects, perception):
+    """Colour made useless, so both objects try again (``shape_attempts``); the can's budget of its own ends it after one attempt."""
+    from selfpose.estimation.evaluation import GateSettings
+
+    T_box = _pose(TRUE["cracker_box"][:3, :3], [0.06, 0.0, 0.6])
+    T_can = _pose(TRUE["tomato_soup_can"][:3, :3], [-0.06, 0.02, 0.5])
+    rgb, depth, (m_box, m_can) = _frame(renderer, [(objects["cracker_box"][0], T_box), (objects["tomato_soup_can"][0], T_can)])
+    init = _initializer(perception, renderer, gate=GateSettings(min_similarity=1.01))
+    init.detector = _stub(perception, {"cracker_box": m_box, "tomato_soup_can": m_can}, depth)
+    names = ["cracker_box", "tomato_soup_can"]
+    box, can = init(rgb, depth, K, names)
+    assert box.attempts == can.attempts == init.settings.shape_attempts > 1  # the settings' budget (45 s) for both
+    box, can = init(rgb, depth, K, names, budgets={"tomato_soup_can": 1e-6})
+    assert can.attempts == 1 and box.attempts == init.settings.shape_attempts
+
+
 def test_degenerate_frames_give_failed_verdicts_or_one_line_errors(renderer, objects, perception):
     T_box = _pose(TRUE["cracker_box"][:3, :3], [0.0, 0.0, 0.6])
     rgb, depth, (m_box,) = _frame(renderer, [(objects["cracker_box"][0], T_box)])

@@ -36,8 +36,9 @@ def tiny(**kw) -> GraspingSettings:
 class HopelessEstimator(TruthEstimator):
     """Initialization that never finds a pose, taking 0.1 s per object and call, as a filter run would (and saying so in its times)."""
 
-    def initialize(self, frame, names, budget_s):
+    def initialize(self, frame, names, budgets):
         self.calls.append(tuple(names))
+        self.budgets = [*getattr(self, "budgets", []), dict(budgets)]
         time.sleep(0.1 * len(names))
         return {n: ObjectPose(n, None, Verdict.failed("not found"), attempts=1, times={"filter": 0.1}) for n in names}
 
@@ -45,8 +46,8 @@ class HopelessEstimator(TruthEstimator):
 class FirstOutOfReachEstimator(TruthEstimator):
     """The first initialization puts the scene's first target 1.5 m further along the camera's axis (out of the arm's reach); then the truth."""
 
-    def initialize(self, frame, names, budget_s):
-        poses = super().initialize(frame, names, budget_s)
+    def initialize(self, frame, names, budgets):
+        poses = super().initialize(frame, names, budgets)
         first = G.scene_objects(OBJECTS, 2, 0, 0)[0]
         if len(self.calls) == 1:
             T = poses[first].T_cam_obj.copy()
@@ -117,10 +118,16 @@ def test_an_initializer_that_never_succeeds_times_out_within_the_budget(cache):
         seen["e"] = HopelessEstimator(world)
         return seen["e"]
 
-    settings = dataclasses.replace(tiny(), init_budget_s=0.6, trials=1)
+    settings = dataclasses.replace(tiny(), init_budget_s=0.6, obstacle_budget_s=0.25, trials=1)
     t0 = time.perf_counter()
     result = grasping_trials(None, Catalog(cache), settings, estimator=estimator, cache_dir=cache, label="hopeless")
     (trial,) = result.trials
+    # each call gives the target what is left of its budget and its neighbour the obstacles' budget
+    (neighbour,) = set(OBJECTS) - {trial.object}
+    assert [sorted(b) for b in seen["e"].budgets] == [sorted(OBJECTS)] * trial.init_calls
+    assert all(b[neighbour] == 0.25 for b in seen["e"].budgets)
+    left = [b[trial.object] for b in seen["e"].budgets]
+    assert left[0] <= 0.6 and all(later < earlier for earlier, later in zip(left, left[1:]))
     assert (trial.success, trial.reason) == (False, "init timeout")
     assert 0.6 <= trial.init_s < 0.6 + 0.5  # the budget (its own 0.1 s per call), overrun by at most a call and a fresh look
     assert trial.obstacles_s == pytest.approx(trial.init_calls * 0.1, rel=0.25)  # the neighbour's share of the calls (and their overhead)

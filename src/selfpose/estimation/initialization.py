@@ -189,6 +189,7 @@ class PoseInitializer:
         fixed: Mapping[str, ObjectPose] | None = None,
         support: np.ndarray | None = None,
         also_present: Sequence[str] = (),
+        budgets: Mapping[str, float] | None = None,
     ) -> list[ObjectPose]:
         """Initialize the pose of every object in ``names`` on one frame (rgb (H, W, 3) uint8, depth (H, W) m, K (3, 3)).
 
@@ -206,6 +207,8 @@ class PoseInitializer:
         (:func:`~selfpose.estimation.evaluation.table_plane`); a pose sinking into it fails.
         ``also_present``: other objects on the table, not estimated here; what the segmentation
         finds of them explains pixels, so that no object without a class is looked for there.
+        ``budgets``: seconds per object for this call where they differ from the settings' time
+        budget (a grasp's neighbours, whose poses only keep the arm off them, get less than its target).
         """
         rgb, depth, K, names = check_request(self.perception, rgb, depth, K, names)
         say = progress or (lambda name, msg: None)
@@ -217,10 +220,10 @@ class PoseInitializer:
         if from_depth and len(from_depth) < len(names) and self.settings.depth_objects:
             # the segmented objects first; their verified poses then explain their pixels, so that what the segmentation
             # mistook for one of them (a banana called the mustard bottle) is left to the objects found from depth
-            first = self(rgb, depth, K, [n for n in names if n not in from_depth], progress, hints, settings, fixed, support, [*also_present, *from_depth])
+            first = self(rgb, depth, K, [n for n in names if n not in from_depth], progress, hints, settings, fixed, support, [*also_present, *from_depth], budgets)
             known = {**(fixed or {}), **{r.name: r for r in first if r.accepted}}
             rest = [r.name for r in first if not r.accepted]
-            second = self(rgb, depth, K, from_depth, progress, hints, settings, known, support, [*also_present, *rest])
+            second = self(rgb, depth, K, from_depth, progress, hints, settings, known, support, [*also_present, *rest], budgets)
             out = {r.name: r for r in [*first, *second]}
             return [out[n] for n in names]
         for n, p in (fixed or {}).items():
@@ -244,6 +247,7 @@ class PoseInitializer:
         best: dict[str, tuple] = {}  # per object its best attempt so far: (T_cam_obj, verdict, T_filter, filter_score, method)
         colour_failed: set[str] = set()
         cfg = settings or self.settings
+        budget = {n: (budgets or {}).get(n, cfg.time_budget_s) for n in names}
         while pending:
             for n in pending:
                 r = results[n]
@@ -274,7 +278,7 @@ class PoseInitializer:
             evaluated = pending
             # done when the gate and the shape check both passed; a shape-only best stops after shape_attempts
             pending = [n for n in pending if results[n].verdict.rank < 3 and results[n].attempts < (cfg.shape_attempts if best[n][1].shape else cfg.max_attempts)
-                       and results[n].total_time < cfg.time_budget_s and results[n].T_cam_obj is not None]
+                       and results[n].total_time < budget[n] and results[n].T_cam_obj is not None]
             for n in evaluated:
                 r = results[n]
                 say(n, "accepted" if r.accepted else f"failed: {r.verdict.reason}" + (" (shape passed)" * r.verdict.shape) + (" (retrying)" if n in pending else ""))

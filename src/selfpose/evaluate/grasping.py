@@ -16,8 +16,10 @@ Protocol (:func:`grasping_trials`), as the paper runs it on the real robot:
   fresh frame while the target has not passed and its initialization budget
   (45 s of wall clock spent on it, as the paper allows) lasts; else the trial
   fails with ``"init timeout"``. The neighbours are the obstacles the planner
-  must avoid: one that failed keeps its last verified pose, one never verified
-  is left out;
+  must avoid: each gets ``obstacle_budget_s`` (10 s, the tracker's
+  re-initialization budget) per call, since its pose only keeps the arm off
+  it; one that failed keeps its last verified pose, one never verified is left
+  out;
 - grasp-and-place with the bin as the place goal
   (:func:`~selfpose.interaction.grasp_place.grasp_and_place` with a
   :class:`~selfpose.interaction.grasp_place.Bin` made from the cell's
@@ -102,6 +104,8 @@ class GraspingSettings:
         trials: stop after this many trials (None: every object of every scene).
         init_budget_s: seconds of wall clock the target's initialization may take before the trial fails (its own
             share of the initialization calls: the initializer times each object's stages).
+        obstacle_budget_s: seconds of each neighbour's initialization per call (an obstacle's pose only keeps the arm
+            off it: a neighbour no attempt verifies in this time is left out, or keeps its last verified pose).
         init_attempts: filter runs per initialization call, at most (the budget usually ends it first).
         objects: the pool scenes are drawn from (None: the networks' objects).
         seed: scenes, layouts, the world and the grasps' random choices.
@@ -118,6 +122,7 @@ class GraspingSettings:
     objects_per_scene: int = 5
     trials: int | None = None
     init_budget_s: float = 45.0
+    obstacle_budget_s: float = 10.0
     init_attempts: int = 100
     objects: tuple[str, ...] | None = None
     seed: int = 0
@@ -132,8 +137,8 @@ class GraspingSettings:
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.objects_per_scene < 1:
             raise ValueError(f"need at least one scene of one object, got {self.scenes} scenes of {self.objects_per_scene}")
-        if self.init_budget_s <= 0:
-            raise ValueError(f"the initialization budget must be positive, got {self.init_budget_s} s")
+        if self.init_budget_s <= 0 or self.obstacle_budget_s <= 0:
+            raise ValueError(f"the initialization budgets must be positive, got {self.init_budget_s} s (target), {self.obstacle_budget_s} s (obstacles)")
         if not self.world.bin.enabled:
             raise ValueError("the grasping trials drop into the cell's bin: enable world.bin")
 
@@ -143,8 +148,8 @@ class GraspingSettings:
 class TrialEstimator(Protocol):
     """What a trial asks of pose estimation (the networks, or a test's stand-in)."""
 
-    def initialize(self, frame: Frame, names: Sequence[str], budget_s: float) -> dict[str, ObjectPose]:
-        """Initialize ``names`` on ``frame`` within about ``budget_s`` seconds each: name → pose with its verdict."""
+    def initialize(self, frame: Frame, names: Sequence[str], budgets: Mapping[str, float]) -> dict[str, ObjectPose]:
+        """Initialize ``names`` on ``frame``, each within about ``budgets[name]`` seconds: name → pose with its verdict."""
 
     def reevaluate(self, frame: Frame, poses: Mapping[str, np.ndarray]) -> dict[str, ObjectPose]:
         """Refine and gate known poses (name → ``T_cam_obj`` (4, 4) in ``frame``'s camera): name → pose with its verdict."""
@@ -157,9 +162,9 @@ class NetworkEstimator:
         self.initializer = initializer
         self.attempts = attempts
 
-    def initialize(self, frame: Frame, names: Sequence[str], budget_s: float) -> dict[str, ObjectPose]:
-        s = dataclasses.replace(self.initializer.settings, time_budget_s=budget_s, max_attempts=self.attempts)
-        return {p.name: p for p in self.initializer(frame.rgb, frame.depth, frame.K, names, settings=s)}
+    def initialize(self, frame: Frame, names: Sequence[str], budgets: Mapping[str, float]) -> dict[str, ObjectPose]:
+        s = dataclasses.replace(self.initializer.settings, max_attempts=self.attempts)
+        return {p.name: p for p in self.initializer(frame.rgb, frame.depth, frame.K, names, settings=s, budgets=budgets)}
 
     def reevaluate(self, frame: Frame, poses: Mapping[str, np.ndarray]) -> dict[str, ObjectPose]:
         return reverify(self.initializer, frame.rgb, frame.depth, frame.K, poses)
@@ -184,7 +189,7 @@ class TruthEstimator:
         iid = next(o.instance_id for o in self.world.oracle.objects() if o.name == name)
         return invert(frame.T_base_cam) @ self.world.oracle.T_base_obj(iid)
 
-    def initialize(self, frame: Frame, names: Sequence[str], budget_s: float) -> dict[str, ObjectPose]:
+    def initialize(self, frame: Frame, names: Sequence[str], budgets: Mapping[str, float]) -> dict[str, ObjectPose]:
         self.calls.append(tuple(names))
         return {n: ObjectPose(n, self.truth(frame, n), Verdict(True, 1.0, 0.0, 100), attempts=1, method="truth") for n in names}
 
@@ -298,6 +303,10 @@ class TrialRunner:
             self._grasps[name] = object_grasps(self.models[name], self.settings.grasps_per_object, cache_dir=self.cache_dir)
         return self._grasps[name]
 
+    def budgets(self, names: Sequence[str], target: str | None = None, target_s: float = 0.0) -> dict[str, float]:
+        """Seconds per object of an initialization call: ``target_s`` for the target, the obstacle budget for its neighbours."""
+        return {n: target_s if n == target else self.settings.obstacle_budget_s for n in names}
+
     def pick(self, target: str, rng: np.random.Generator) -> PickAttempt:
         """One trial's robot side: the target's pose within the budget, then grasp it into the bin."""
         s = self.settings
@@ -315,7 +324,7 @@ class TrialRunner:
         while target in pending and spent < s.init_budget_s:
             attempt.init_calls += 1
             t1 = time.perf_counter()
-            poses = self.estimator.initialize(frame, pending, s.init_budget_s - spent)
+            poses = self.estimator.initialize(frame, pending, self.budgets(pending, target, s.init_budget_s - spent))
             wall = time.perf_counter() - t1
             own = poses[target].total_time or wall / len(pending)  # an estimator that reports no times: its share of the call
             spent += own
@@ -332,7 +341,7 @@ class TrialRunner:
             return attempt
         if pending:  # the target passed its re-evaluation, some neighbours did not
             t1 = time.perf_counter()
-            self.known.remember(self.estimator.initialize(frame, pending, s.init_budget_s).values(), frame.T_base_cam)
+            self.known.remember(self.estimator.initialize(frame, pending, self.budgets(pending)).values(), frame.T_base_cam)
             attempt.obstacles_s += time.perf_counter() - t1
         obstacles = [EstimatedObject(n, self.models[n], T) for n, T in self.known.poses.items() if n != target]
         grasp_settings = dataclasses.replace(s.grasp, view_joints=tuple(self.view().joints))
@@ -503,7 +512,7 @@ def _merged(first: Trial, final: Trial) -> Trial:
 
 def _settings_record(s: GraspingSettings) -> dict[str, Any]:
     return {"scenes": s.scenes, "objects_per_scene": s.objects_per_scene, "trials": s.trials, "init_budget_s": s.init_budget_s,
-"seed": s.seed, "objects": list(s.objects) if s.objects else None,
+            "obstacle_budget_s": s.obstacle_budget_s, "seed": s.seed, "objects": list(s.objects) if s.objects else None,
             "bin": dataclasses.asdict(s.world.bin), "drop_clearance_m": s.drop_clearance_m}
 
 
