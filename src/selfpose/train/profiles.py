@@ -48,7 +48,6 @@ class AutoencoderTraining:
 @dataclass(frozen=True)
 class CodebookSettings:
     step_deg: float = 10.0
-    batch_size: int = 512
 
 
 @dataclass(frozen=True)
