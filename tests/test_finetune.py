@@ -143,6 +143,11 @@ def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(roo
     # fine-tuning again with the same data and settings returns the same files at once
     again = finetune_perception(parent, profile, models, scenes, "tiny-r1b", progress=False, renderer=renderer)
     assert again.segmentation == child.segmentation and again.autoencoders == child.autoencoders
+    # the segmentation network alone (an experiment that scores segmentation only): the same network, the parent's auto-encoders
+    seg_only = finetune_perception(parent, profile, models, scenes, "tiny-r1-seg", progress=False, renderer=renderer, autoencoders=False)
+    assert seg_only.segmentation == child.segmentation and seg_only.autoencoders == parent.autoencoders != child.autoencoders
+    assert seg_only.steps == {"segmentation": FT.segmentation_steps, **{f"autoencoder {n}": 0 for n in parent.autoencoders}}
+    assert seg_only.data["real_rois"] == dict.fromkeys(parent.autoencoders, 0) and seg_only.settings["autoencoders"] == "the parent's"
 
 
 def test_autoencoder_finetuning_lowers_the_reconstruction_error_of_real_rois(root, models, parents, renderer, tmp_path):

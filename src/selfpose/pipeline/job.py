@@ -13,7 +13,7 @@ stopped in, whose own work is cached or resumable too):
    so far, registered as ``<profile>-r<r>``), ``evaluate-r`` (the evaluation's
    scores on the held-out scenes);
 5. ``splits``: fine-tuning on shares of the real data (Table I's columns), and
-   ``ablation``: on the same frames labelled each alone (the loop before fusion);
+   ``ablation``: the segmentation network on the same frames labelled each alone (the loop before fusion; Table I's column);
 6. the evaluation's experiments, then ``report``.
 
 This module runs the loop's own stages (training, collection, fine-tuning).
@@ -256,7 +256,7 @@ class MainJob:
             ]
         steps += [
             ("splits", f"fine-tuning on {', '.join(f'{round(100 * x)}%' for x in s.shares)} of the real data", self._splits),
-            ("ablation", "the ablation of scene fusion: fine-tuning on the same frames labelled each alone", self._ablation),
+            ("ablation", "the ablation of scene fusion: the segmentation network fine-tuned on the same frames labelled each alone", self._ablation),
         ]
         return steps + h.experiments()
 
@@ -363,5 +363,6 @@ class MainJob:
             return
         parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
         models = {n: self.catalog.get(n) for n in self.profile.objects}
+        # Table I's column scores segmentation alone: the auto-encoders stay the synthetic set's (their fine-tuning would go unread)
         finetune_perception(parent, self.profile, models, scenes, self.ablation_set_name, cache_dir=self.cache_dir, progress=self.progress,
-                            workers=self.train_workers)
+                            workers=self.train_workers, autoencoders=False)

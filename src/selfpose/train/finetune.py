@@ -275,12 +275,15 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
 
 def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
                         settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
-                        renderer=None, workers: int | None = 1) -> ModelSet:
+                        renderer=None, workers: int | None = 1, autoencoders: bool = True) -> ModelSet:
     """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``.
 
     PoseCNN's rotation head is fine-tuned too where ``parent`` has one, beside the new segmentation network.
     ``workers`` > 1 (None: one per core) fine-tunes the networks side by side (:mod:`selfpose.train.side_by_side`),
     each new auto-encoder's codebook built in its worker; 1: one after another here.
+    ``autoencoders=False`` fine-tunes the segmentation network alone and keeps the parent's
+    auto-encoders (and so its codebooks), recorded with 0 steps: for an experiment that
+    scores segmentation only (Table I's per-frame ablation).
     """
     if not scenes:
         raise ValueError("no collected scenes to fine-tune on")
@@ -291,8 +294,9 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
                      partial(_segmentation_job, Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, list(scenes), seed, cache_dir))]
     jobs += [TrainJob(f"fine-tune auto-encoder {obj}", settings.autoencoder_steps,
                       partial(_autoencoder_job, Path(path), models[obj], profile.autoencoder, settings, list(scenes), seed, cache_dir, parent.codebook_step_deg))
-             for obj, path in parent.autoencoders.items()]
+             for obj, path in parent.autoencoders.items() if autoencoders]
     seg, *done = train_side_by_side(jobs, workers=workers, progress=progress, renderer=renderer, title="fine-tune perception")
+    done = done or [(path, 0) for path in parent.autoencoders.values()]  # the parent's, not fine-tuned
     aes = {obj: path for obj, (path, _) in zip(parent.autoencoders, done)}
     pairs = {obj: n for obj, (_, n) in zip(parent.autoencoders, done)}
     images = len(image_refs(scenes))
@@ -300,7 +304,7 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
         name=name, profile=parent.profile, segmentation=str(seg), autoencoders={k: str(v) for k, v in aes.items()},
         codebook_step_deg=parent.codebook_step_deg, parent=parent.name, unsegmented=[n for n in parent.autoencoders if n not in classes], looks=dict(parent.looks),
         data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
-        settings={"finetune": asdict(settings), "seed": seed},
+        settings={"finetune": asdict(settings), "seed": seed, **({} if autoencoders else {"autoencoders": "the parent's"})},
         steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},
     ), cache_dir)
     if parent.rotation_head:  # PoseCNN's head follows the segmentation network it reads
