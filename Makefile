@@ -7,6 +7,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 PROFILE ?= quick
+# collection cells on Ray for the demo (selfpose run --workers); 1: everything in one process, no Ray
+WORKERS ?= 2
 
 .PHONY: venv demo test test-isa browser bench clean
 
@@ -21,7 +23,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(BIN)/selfpose run --profile $(PROFILE) --out $(OUT)
+	$(BIN)/selfpose run --profile $(PROFILE) --out $(OUT) $(if $(filter-out 1,$(WORKERS)),--workers $(WORKERS))
 
 test: $(STAMP) browser
 	$(BIN)/ruff check src tests benchmarks
