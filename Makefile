@@ -7,8 +7,9 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 PROFILE ?= quick
-# collection cells on Ray for the demo (selfpose run --workers); 1: everything in one process, no Ray
-WORKERS ?= 2
+# collection cells on Ray for the demo (selfpose run --workers N); 1: one process, no Ray. On 2 cores one
+# process is faster: 2 cells took 272 s against 219 s (its last scene, the clutter, runs alone; docs/scale.md)
+WORKERS ?= 1
 
 .PHONY: venv demo test test-isa browser bench clean
 

@@ -57,6 +57,48 @@ def test_networks_trained_side_by_side_equal_those_trained_one_after_another(tmp
             torch.testing.assert_close(a.model[k], b.model[k], rtol=0, atol=0)
 
 
+def test_a_worker_ends_when_the_process_that_started_it_is_killed(tmp_path):
+    """The training pool's worker, busy in a long job, ends within seconds of its parent's SIGKILL (no orphan left training)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import multiprocessing, os, queue, signal, sys, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from selfpose.train.side_by_side import _start_worker\n"
+        "if __name__ == '__main__':\n"
+        "    ctx = multiprocessing.get_context('spawn')\n"
+        "    pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_start_worker, initargs=(1, ctx.Queue()))\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(time.sleep, 120)  # the worker is busy, as in a long training job\n"
+        "    time.sleep(1)\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    log = tmp_path / "parent.log"
+    with log.open("w") as out:  # a file, not a pipe: the worker shares it, and a pipe would stay open while the worker lives
+        parent = subprocess.run([sys.executable, str(script)], stdout=out, stderr=subprocess.STDOUT, timeout=120)
+    assert parent.returncode == -signal.SIGKILL, log.read_text()
+    worker = int(log.read_text().split()[0])
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 10
+    while alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    ended = not alive(worker)
+    if not ended:
+        os.kill(worker, signal.SIGKILL)
+    assert ended, "the worker outlived its parent by 10 s"
+
+
 def _fails(*, renderer, progress, on_step):
     on_step(1)
     raise ValueError("this job cannot train")

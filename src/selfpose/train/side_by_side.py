@@ -119,6 +119,27 @@ def _start_worker(threads: int, steps) -> None:
 
     torch.set_num_threads(threads)
     _worker["steps"] = steps
+    exit_with_parent()
+
+
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker process once the process that started it is gone (killed, say), instead of training on unseen.
+
+    A pool's worker notices its parent's death only between jobs, and a job may be a
+    quarter of an hour of training. Checkpoints are written atomically, so ending
+    mid-step leaves the last one whole; the run resumes from it.
+    """
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _run_job(index: int, job: TrainJob) -> Any:
