@@ -296,7 +296,8 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
                       partial(_autoencoder_job, Path(path), models[obj], profile.autoencoder, settings, list(scenes), seed, cache_dir, parent.codebook_step_deg))
              for obj, path in parent.autoencoders.items() if autoencoders]
     seg, *done = train_side_by_side(jobs, workers=workers, progress=progress, renderer=renderer, title="fine-tune perception")
-    done = done or [(path, 0) for path in parent.autoencoders.values()]  # the parent's, not fine-tuned
+    if not autoencoders:
+        done = [(path, 0) for path in parent.autoencoders.values()]  # the parent's, not fine-tuned
     aes = {obj: path for obj, (path, _) in zip(parent.autoencoders, done)}
     pairs = {obj: n for obj, (_, n) in zip(parent.autoencoders, done)}
     images = len(image_refs(scenes))
