@@ -278,7 +278,7 @@ def _stub(perception, masks: dict[str, np.ndarray], depth):
     from selfpose.perception.detector import FrameSegmentation
     from selfpose.perception.hough import Detection
 
-    def detect(rgb, depth_image=None):
+    def detect(rgb, depth_image=None, seeds=None):  # seeds: the real detector's voting hint, nothing to vote here
         labels = np.zeros(depth.shape, np.int64)
         dets = []
         for name, m in masks.items():

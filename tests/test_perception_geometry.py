@@ -96,6 +96,29 @@ def test_hough_voting_separates_two_instances_of_one_class_and_ignores_noise():
     np.testing.assert_allclose(found, sorted(centres.values()), atol=0.5)
 
 
+def test_a_seed_where_the_rays_meet_is_the_peak_without_the_accumulator(monkeypatch):
+    import selfpose.perception.hough as hough
+
+    labels, inst, centres = _synthetic_scene()
+    rng = np.random.default_rng(2)
+    field = centre_direction_field(inst, centres) + rng.normal(scale=0.03, size=(*inst.shape, 2)) * (inst > 0)[..., None]
+    voted = {d.label: d for d in hough_voting(labels, field)}
+    accumulate = hough._accumulate
+    calls = []
+    monkeypatch.setattr(hough, "_accumulate", lambda *a: calls.append(1) or accumulate(*a))
+    near = (centres[1][0] + 1.5, centres[1][1] - 1.0)  # a tracked pose's projected origin, 2 px off
+    seeded = {d.label: d for d in hough_voting(labels, field, seeds={3: near})}
+    assert len(calls) == 1  # class 5 alone was voted for
+    np.testing.assert_allclose(seeded[3].center, voted[3].center, atol=0.05)
+    assert (seeded[3].mask != voted[3].mask).sum() <= 0.01 * voted[3].mask.sum()
+    assert seeded[5].center == voted[5].center and np.array_equal(seeded[5].mask, voted[5].mask)
+    # a seed the class's pixels do not point at (the object moved) is no peak: the class is voted for as without it
+    calls.clear()
+    far = {d.label: d for d in hough_voting(labels, field, seeds={3: (centres[1][0] + 25.0, centres[1][1])})}
+    assert len(calls) == 2
+    assert far[3].center == voted[3].center and np.array_equal(far[3].mask, voted[3].mask)
+
+
 def test_stray_pixels_do_not_stretch_a_detection():
     labels, inst, centres = _synthetic_scene()
     field = centre_direction_field(inst, centres)

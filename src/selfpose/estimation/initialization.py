@@ -300,12 +300,15 @@ class PoseInitializer:
         ``T_cam_obj``) taken as right in this frame (verified, or carried by a tracker):
         their rendered silhouettes explain their objects' pixels, not the segmentation's
         masks of them, which may hold the new object too where it looks like one of them.
+        With ``K``, their projected origins also seed the voting of their classes
+        (:class:`~selfpose.perception.detector.ObjectDetector`): where a class's pixels point
+        at its pose's origin, that is its detection's centre, found without the accumulator.
         """
         return self._segment(rgb, depth, names, hints, K, support, known)[:2]
 
     def _segment(self, rgb, depth, names, hints, K, support, known) -> tuple[FrameSegmentation, dict, dict[str, list[np.ndarray]]]:
         """:meth:`segment`, and per object found from depth its candidate blobs (its own first, then the others by size)."""
-        seg = self.detector(rgb, depth)
+        seg = self.detector(rgb, depth, seeds=self._seeds(known, K))
         masks = {n: self._object_mask(seg, n) for n in names}
         for n, hint in (hints or {}).items():
             if n in masks and masks[n][1] is None and hint is not None and hint.sum() >= self.settings.min_class_pixels:
@@ -330,6 +333,17 @@ class PoseInitializer:
                 for n, candidates in blobs.items():
                     masks[n] = (None, candidates[0])
         return seg, masks, blobs
+
+    def _seeds(self, known: Mapping[str, np.ndarray] | None, K: np.ndarray | None) -> dict[int, tuple[float, float]] | None:
+        """Per segmentation label, the projected origin (u, v) of its object's known pose (in front of the camera)."""
+        if not known or K is None:
+            return None
+        p, seeds = self.perception, {}
+        for n, T in known.items():
+            if n in p.models and p.label(n) != p.UNSEGMENTED and T[2, 3] > 1e-6:
+                u, v, z = K @ T[:3, 3]
+                seeds[p.label(n)] = (float(u / z), float(v / z))
+        return seeds or None
 
     def _object_mask(self, seg: FrameSegmentation, name: str):
         """(best detection or None, mask (H, W) bool or None) of ``name``'s class."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import cv2
@@ -49,8 +50,13 @@ class ObjectDetector:
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.voting = {"min_votes": 10, **voting}
 
-    def __call__(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> FrameSegmentation:
-        """Segment and detect in ``rgb`` (H, W, 3) uint8 (and ``depth`` (H, W) metres for RGB-D networks)."""
+    def __call__(self, rgb: np.ndarray, depth: np.ndarray | None = None, seeds: Mapping[int, tuple[float, float]] | None = None) -> FrameSegmentation:
+        """Segment and detect in ``rgb`` (H, W, 3) uint8 (and ``depth`` (H, W) metres for RGB-D networks).
+
+        ``seeds``: per class label, where its centre is expected in the frame's pixels (u, v), e.g. a
+        tracked pose's projected origin: the voting takes it for the class's peak where the class's
+        pixels point at it (:func:`~selfpose.perception.hough.hough_voting`).
+        """
         h, w = rgb.shape[:2]
         iw, ih = self.input_size
         same = (w, h) == (iw, ih)
@@ -59,8 +65,10 @@ class ObjectDetector:
         if depth is not None and self.net.cfg.use_depth:
             small_depth = depth if same else cv2.resize(depth.astype(np.float32), (iw, ih), interpolation=cv2.INTER_NEAREST)
         pred = predict(self.net, small, small_depth)
-        dets = detect(pred, num_classes=len(self.classes), **self.voting)
         sx, sy = w / iw, h / ih
+        # pixel centres: u_small = (u_full + 0.5) / s − 0.5
+        small_seeds = {c: ((u + 0.5) / sx - 0.5, (v + 0.5) / sy - 0.5) for c, (u, v) in (seeds or {}).items()}
+        dets = detect(pred, num_classes=len(self.classes), seeds=small_seeds or None, **self.voting)
         if same:
             return FrameSegmentation(labels=pred["labels"], detections=dets)
         labels = full_resolution_labels(pred["probs"], (w, h))

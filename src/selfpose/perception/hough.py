@@ -12,6 +12,7 @@ refines the centre below a pixel.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,6 +108,7 @@ def hough_voting(
     stride: int = 1,
     step: float = 1.0,
     margin: float = 0.25,
+    seeds: Mapping[int, tuple[float, float]] | None = None,
 ) -> list[Detection]:
     """Detect object instances from a label map and a centre-direction field.
 
@@ -124,6 +126,11 @@ def hough_voting(
         step: sampling step along each ray, pixels.
         margin: the accumulator extends this share of the image's width and height beyond
             each border, so that objects cut by the border keep centres outside the image.
+        seeds: per class, where its centre is expected (u, v) in pixels, e.g. a tracked pose's
+            projected origin: the class's first instance takes it as its peak instead of the
+            accumulator's (the costly part) when its inliers' rays meet within
+            ``SEED_RADIUS_PX`` of it and it has the votes and score a peak needs; otherwise the
+            class is voted for as without a seed.
 
     Returns:
         Detections sorted by class, then score (highest first).
@@ -142,7 +149,14 @@ def hough_voting(
         if member.sum() < min_votes:
             continue
         remaining = member.copy()
-        for _ in range(max_instances):
+        for k in range(max_instances):
+            seeded = _seeded(remaining, member, directions, flat_dirs, flat_u, flat_v, seeds.get(c), inlier_cos, min_votes, min_score) \
+                if seeds is not None and k == 0 and c in seeds else None
+            if seeded is not None:
+                centre, inl = seeded
+                detections.append(_detection(c, centre, inl, member, uu, vv, depth))
+                remaining &= ~inl
+                continue
             sel = remaining.copy()
             if stride > 1:
                 sub = np.zeros_like(sel)
@@ -159,42 +173,59 @@ def hough_voting(
             peak = np.unravel_index(int(np.argmax(acc)), acc.shape)
             centre = np.array([peak[1] - mu, peak[0] - mv], dtype=np.float64)
             # Inliers over all remaining class pixels (not just the voting subset).
-            inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
-            if inl.sum() >= 3:
-                ip = np.stack([uu[inl], vv[inl]], axis=1).astype(np.float64)
-                idirs = directions[inl]
-                idirs = idirs / np.maximum(np.linalg.norm(idirs, axis=1, keepdims=True), 1e-12)
-                # A direction error ε moves a ray by d·ε at distance d from the centre:
-                # weigh rays by 1/d² so that each counts by its angle, not its distance.
-                d2 = np.maximum(((ip - centre) ** 2).sum(1), 4.0)
-                try:
-                    refined = intersect_rays(ip, idirs, 1.0 / d2)
-                    if np.all(np.isfinite(refined)) and np.linalg.norm(refined - centre) < 3.0:
-                        centre = refined
-                        inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
-                except np.linalg.LinAlgError:
-                    pass  # parallel rays: keep the accumulator peak
-            inl = _main_components(inl)
-            votes = int(inl.sum())
-            score = votes / max(int(member.sum()), 1)
-            if votes < min_votes or score < min_score:
+            centre, inl, _ = _refined_inliers(remaining, directions, flat_dirs, flat_u, flat_v, centre, inlier_cos)
+            if not _enough(inl, member, min_votes, min_score):
                 break
-            us, vs = uu[inl], vv[inl]
-            d = float(np.median(depth[inl])) if depth is not None else float("nan")
-            detections.append(
-                Detection(
-                    label=int(c),
-                    center=(float(centre[0]), float(centre[1])),
-                    box=(int(us.min()), int(vs.min()), int(us.max()), int(vs.max())),
-                    score=float(score),
-                    mask=inl,
-                    depth=d,
-                    votes=votes,
-                )
-            )
+            detections.append(_detection(c, centre, inl, member, uu, vv, depth))
             remaining &= ~inl
     detections.sort(key=lambda d: (d.label, -d.score))
     return detections
+
+
+SEED_RADIUS_PX = 3.0  # the farthest a peak moves by the least-squares intersection of its inliers' rays
+
+
+def _refined_inliers(remaining, directions, flat_dirs, flat_u, flat_v, centre, inlier_cos) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(centre, inliers, met) around a peak: the least-squares intersection of its inliers' rays replaces it when within
+    :data:`SEED_RADIUS_PX` (``met``), and the inliers of that centre, their main components."""
+    uu, vv = flat_u.reshape(remaining.shape), flat_v.reshape(remaining.shape)
+    inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
+    met = False
+    if inl.sum() >= 3:
+        ip = np.stack([uu[inl], vv[inl]], axis=1).astype(np.float64)
+        idirs = directions[inl]
+        idirs = idirs / np.maximum(np.linalg.norm(idirs, axis=1, keepdims=True), 1e-12)
+        # A direction error ε moves a ray by d·ε at distance d from the centre:
+        # weigh rays by 1/d² so that each counts by its angle, not its distance.
+        d2 = np.maximum(((ip - centre) ** 2).sum(1), 4.0)
+        try:
+            refined = intersect_rays(ip, idirs, 1.0 / d2)
+            if np.all(np.isfinite(refined)) and np.linalg.norm(refined - centre) < SEED_RADIUS_PX:
+                centre, met = refined, True
+                inl = _inliers(remaining, flat_dirs, flat_u, flat_v, centre, inlier_cos)
+        except np.linalg.LinAlgError:
+            pass  # parallel rays: keep the peak
+    return centre, _main_components(inl), met
+
+
+def _enough(inl: np.ndarray, member: np.ndarray, min_votes: int, min_score: float) -> bool:
+    votes = int(inl.sum())
+    return votes >= min_votes and votes / max(int(member.sum()), 1) >= min_score
+
+
+def _seeded(remaining, member, directions, flat_dirs, flat_u, flat_v, seed, inlier_cos, min_votes, min_score):
+    """(centre, inliers) of a class's instance at its seed, or None where the seed is no peak (its inliers' rays meet
+    elsewhere, or too few point at it)."""
+    centre, inl, met = _refined_inliers(remaining, directions, flat_dirs, flat_u, flat_v, np.asarray(seed, dtype=np.float64), inlier_cos)
+    return (centre, inl) if met and _enough(inl, member, min_votes, min_score) else None
+
+
+def _detection(c: int, centre: np.ndarray, inl: np.ndarray, member: np.ndarray, uu, vv, depth) -> Detection:
+    votes = int(inl.sum())
+    us, vs = uu[inl], vv[inl]
+    return Detection(label=int(c), center=(float(centre[0]), float(centre[1])), box=(int(us.min()), int(vs.min()), int(us.max()), int(vs.max())),
+                     score=float(votes / max(int(member.sum()), 1)), mask=inl, depth=float(np.median(depth[inl])) if depth is not None else float("nan"),
+                     votes=votes)
 
 
 def _main_components(mask: np.ndarray, keep_share: float = 0.2) -> np.ndarray:
