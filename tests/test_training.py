@@ -210,6 +210,19 @@ def test_codebook_in_plane_entries_match_direct_renderings(boxes, renderer):
     np.testing.assert_allclose(grid.rotations(idx), rot_z(2 * grid.step) @ R, atol=1e-12)
 
 
+def test_a_pair_of_rois_gets_the_codes_it_gets_in_a_codebook_sized_batch():
+    from selfpose.perception.autoencoder import Autoencoder
+    from selfpose.perception.codebook import SMALL_BATCH, encode_images
+
+    torch.manual_seed(0)
+    net = Autoencoder(AutoencoderConfig(roi_size=32, code_dim=16, width=8))
+    rois = np.random.default_rng(0).integers(0, 256, (64, 32, 32, 3), dtype=np.uint8)
+    batch = encode_images(net, rois)  # the channels-last view of the RoIs
+    pair = encode_images(net, rois[:2])  # the gate's two RoIs: a plain tensor (the faster layout there)
+    assert len(rois) > SMALL_BATCH >= 2
+    np.testing.assert_allclose(pair, batch[:2], atol=1e-5)
+
+
 def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_path, boxes, renderer):
     cfg = SegmentationTraining(steps=2, batch_size=2, width=8, stages=2, synthetic=TINY_SCENES)
     good = train_segmentation(boxes, cfg, out_dir=tmp_path / "a", progress=False, renderer=renderer)

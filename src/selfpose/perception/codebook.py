@@ -70,13 +70,19 @@ def rotate_in_plane(images: np.ndarray, angle: float) -> np.ndarray:
     return np.stack([cv2.warpAffine(im, M, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) for im in images])
 
 
+# Up to this many RoIs (the gate's two) are encoded from a plain (N, C, H, W) tensor: its convolutions take 30% less
+# time there than from the channels-last view of the uint8 RoIs, which is the faster one from 32 RoIs on (a codebook's).
+SMALL_BATCH = 8
+
+
 @torch.inference_mode()
 def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -> np.ndarray:
     """Codes (N, D) float32 of uint8 images (N, S, S, 3)."""
     net.eval()
     out = []
     for i in range(0, len(images), batch_size):
-        out.append(net.encode(roi_tensor(images[i : i + batch_size])).numpy())
+        x = roi_tensor(images[i : i + batch_size])
+        out.append(net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x).numpy())
     return np.concatenate(out) if out else np.zeros((0, net.cfg.code_dim), np.float32)
 
 
