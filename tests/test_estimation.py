@@ -607,6 +607,40 @@ def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fai
     assert stepped["cracker_box"].count(False) >= 4 and any(stepped["cracker_box"][k] for k in range(3, 8))
 
 
+def test_a_challenging_filter_starts_around_the_carried_pose_in_this_camera_without_a_motion_update(renderer, objects, perception, monkeypatch):
+    """A filter skipped while its carried pose held starts, when it challenges, around that pose as forward kinematics
+    brings it into the new camera (one motion update's spread added), and its rotation grid is not shifted."""
+    from selfpose.estimation.rbpf import PoseRBPF
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+    from selfpose.geometry import invert
+
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
+    starts, moves = [], []
+    init_at, move = PoseRBPF.init_at, PoseRBPF.move
+    monkeypatch.setattr(PoseRBPF, "init_at", lambda self, T, *a, **k: starts.append((T.copy(), k)) or init_at(self, T, *a, **k))
+    monkeypatch.setattr(PoseRBPF, "move", lambda self, *a, **k: moves.append(1) or move(self, *a, **k))
+    settings = TrackSettings(particles=60, challenge_every=2)
+    tracker = PoseTracker(init, settings, seed=3)
+    tracker.start(start, K, camera(0.0))
+    challenged = 0
+    for i in range(1, 5):
+        rgb, depth, masks, _ = frame(camera(4.0 * i))
+        init.detector = _stub(perception, masks, depth)
+        carried = {n: tr.carried.copy() for n, tr in tracker.tracks.items()}
+        restarting = {n for n, tr in tracker.tracks.items() if tr.restart is not None}
+        starts.clear(), moves.clear()
+        out = tracker.update(rgb, depth, K, camera(4.0 * i))
+        stepped = [n for n, p in out.poses.items() if p.T_filter is not None]
+        if stepped and set(stepped) <= restarting:
+            challenged += 1
+            assert not moves and len(starts) == len(stepped)
+            expected = [invert(camera(4.0 * i)) @ carried[n] for n in stepped]
+            for (T, kwargs), want in zip(starts, expected):
+                np.testing.assert_allclose(T, want, atol=1e-9)
+                assert kwargs["spread_m"] > settings.start_spread_m and kwargs["rotation_sigma_rad"] > tracker.tracks[stepped[0]].filter.grid.step
+    assert challenged >= 1
+
+
 def test_carried_poses_are_refined_on_fewer_points_to_a_looser_step_and_fresh_ones_as_the_verifier_does(renderer, objects, perception, monkeypatch):
     """The carried poses' refinement takes TrackSettings' carried_refine_points and carried_refine_tolerance; the filter's poses the verifier's settings."""
     import selfpose.estimation.verifier as verifier_module

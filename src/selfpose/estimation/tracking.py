@@ -36,7 +36,8 @@ The order above is ``carried_first=False`` (the filter steps for every object on
 frame). Collection tracks ``carried_first`` (the default), which gives the same poses
 at a third of the cost (benchmarks/bench_tracking.py). Per frame it runs:
 
-- segmentation of the frame (one detector pass);
+- segmentation of the frame (one detector pass; the carried poses' projected origins seed
+  the Hough voting, so the accumulator runs only for a class whose pixels point elsewhere);
 - every carried pose rendered together (depth and mask alone), refined (one round on
   up to 1,000 depth points to a step of 1e-5: it was refined on an earlier frame),
   rendered again in colour and gated;
@@ -326,14 +327,26 @@ class PoseTracker:
         return verdict.rank == 3 or (self.settings.shape_holds and verdict.shape)
 
     def _catch_up(self, tr: Track, K, T_base_cam: np.ndarray) -> None:
-        """Bring a filter skipped since its carried pose last won up to this frame: particles around that pose, then one motion update."""
+        """Bring a filter skipped since its carried pose last won up to this frame.
+
+        Its particles start around that pose as this camera sees it (forward kinematics),
+        spread as a track's start and one motion update spread them together (Σt added to
+        the start's spread, ΣR to the rotations' one grid step): the distribution of a start
+        in the old camera moved by one update, without shifting every particle's rotation
+        grid (the motion update's cost, about 45 ms an object). A filter that stepped on an
+        earlier frame and was not restarted since gets its motion update.
+        """
         s = self.settings
         if tr.restart is not None:
             if tr.filter is None:  # lost, and found again where it was verified
                 tr.filter = self._make_filter(tr)
-            tr.filter.init_at(tr.restart, K, spread_px=s.start_spread_px, spread_m=s.start_spread_m)
+            T = invert(T_base_cam) @ tr.T_base_particles @ tr.restart
+            px_per_m = float(K[0, 0]) / max(float(T[2, 3]), 0.05)
+            tr.filter.init_at(T, K, spread_px=float(np.hypot(s.start_spread_px, s.translation_noise_m * px_per_m)),
+                              spread_m=float(np.hypot(s.start_spread_m, s.translation_noise_m)),
+                              rotation_sigma_rad=float(np.hypot(tr.filter.grid.step, s.rotation_noise_rad)))
             tr.restart = None
-        if tr.filter is not None and tr.T_base_particles is not None:
+        elif tr.filter is not None and tr.T_base_particles is not None:
             tr.filter.move(invert(T_base_cam) @ tr.T_base_particles, K, s.translation_noise_m, s.rotation_noise_rad)
         tr.T_base_particles = T_base_cam.copy()
 
