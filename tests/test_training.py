@@ -223,27 +223,6 @@ def test_a_pair_of_rois_gets_the_codes_it_gets_in_a_codebook_sized_batch():
     np.testing.assert_allclose(pair, batch[:2], atol=1e-5)
 
 
-def test_a_codebook_is_encoded_as_the_filter_encodes_and_cached_by_its_precision(boxes, renderer, tmp_path):
-    from selfpose.perception.autoencoder import Autoencoder
-    from selfpose.perception.codebook import cached_codebook, codebook_path, load_codebook
-
-    torch.manual_seed(0)
-    net = Autoencoder(AutoencoderConfig(roi_size=32, code_dim=16, width=8))
-    grid = RotationGrid(30.0)
-    fp32 = cached_codebook(boxes[0], net, grid, 0.5, cache_dir=tmp_path, renderer=renderer, precision="fp32")
-    assert fp32.precision == "fp32" and load_codebook(codebook_path(tmp_path, boxes[0], net, grid, "fp32")).precision == "fp32"
-    auto = cached_codebook(boxes[0], net, grid, 0.5, cache_dir=tmp_path, renderer=renderer)
-    assert auto.precision == resolve("auto")
-    if not cpu_has_bf16():
-        assert codebook_path(tmp_path, boxes[0], net, grid) == codebook_path(tmp_path, boxes[0], net, grid, "fp32")
-        pytest.skip("no native bfloat16 on this CPU: its codebooks are float32")
-    bf16_path = codebook_path(tmp_path, boxes[0], net, grid, "bf16")
-    assert bf16_path != codebook_path(tmp_path, boxes[0], net, grid, "fp32") and bf16_path.is_file()
-    assert load_codebook(bf16_path).precision == "bf16"
-    np.testing.assert_allclose(np.linalg.norm(auto.codes, axis=1), 1.0, atol=1e-5)
-    np.testing.assert_allclose(auto.codes, fp32.codes, atol=0.02)
-
-
 def test_corrupt_or_mismatched_checkpoints_are_refused_with_the_file_name(tmp_path, boxes, renderer):
     cfg = SegmentationTraining(steps=2, batch_size=2, width=8, stages=2, synthetic=TINY_SCENES)
     good = train_segmentation(boxes, cfg, out_dir=tmp_path / "a", progress=False, renderer=renderer)

@@ -4,12 +4,11 @@ With ``"auto"``, training uses bfloat16 autocast (weights, optimizer state and
 losses stay float32) on CPUs with native bfloat16 (AVX512-BF16 / AMX) and on
 CUDA devices that support it, and float32 elsewhere: on the 2-core development
 machine bfloat16 with channels-last tensors trains the segmentation network
-1.75× and the auto-encoders 1.2–1.9× faster. The particle filter's RoI
-encodings (hundreds per step,
-:attr:`selfpose.estimation.rbpf.FilterSettings.encoder_precision`) and the
-codebooks (:func:`selfpose.perception.codebook.build_codebook`) use the same
-``"auto"`` rule; the gate's two encodings stay float32, so its verdict does not
-move with the CPU.
+1.75× and the auto-encoders 1.2–1.9× faster. Codebooks and the gate's
+encodings stay float32, so a codebook does not depend on where it was built
+and the gate's verdict does not move with the CPU; the particle filter's
+RoI encodings (hundreds per step) use the same ``"auto"`` rule
+(:attr:`selfpose.estimation.rbpf.FilterSettings.encoder_precision`).
 """
 
 from __future__ import annotations

@@ -9,13 +9,7 @@ array of shape ``grid.shape``.
 Only the viewpoints (elevation × azimuth) are rendered; the in-plane entries
 are the same image rotated about the RoI centre, which is exact for an object
 on the optical axis. Codebooks are cached under
-``<cache>/codebooks/<model hash>-<weights hash>-<grid>[-bf16].npz``.
-
-The views are encoded as the particle filter encodes its RoIs (:mod:`selfpose.precision`,
-``"auto"``): in bfloat16 where the CPU has it natively (a codebook 4× faster on the
-development machine, its codes within 0.004 of float32's, every entry still nearest its
-float32 twin), float32 elsewhere. A network trained in bfloat16 is already its CPU's;
-the codebook records how it was encoded, and float32 and bfloat16 ones are cached apart.
+``<cache>/codebooks/<model hash>-<weights hash>-<grid>.npz``.
 """
 
 from __future__ import annotations
@@ -28,14 +22,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from selfpose.cache import atomic_write_bytes, resolve_cache_dir
 from selfpose.objects.model import ObjectModel
 from selfpose.perception.autoencoder import Autoencoder
 from selfpose.perception.roi import CLEAN_LIGHTING, RoiCamera, roi_tensor
 from selfpose.perception.rotation_grid import RotationGrid
-from selfpose.precision import autocast, resolve
 
 
 @dataclass
@@ -47,7 +39,6 @@ class Codebook:
     model_hash: str
     weights_hash: str
     render_depth: float
-    precision: str = "fp32"  # how the views were encoded (selfpose.precision, resolved)
 
     def similarity(self, codes: np.ndarray) -> np.ndarray:
         """Cosine similarity (N, grid.size) of unit codes (N, D) with every entry."""
@@ -85,18 +76,13 @@ SMALL_BATCH = 8
 
 
 @torch.inference_mode()
-def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512, precision: str = "fp32") -> np.ndarray:
-    """Codes (N, D) float32 of uint8 images (N, S, S, 3), unit length; ``precision`` resolved (``"bf16"``: autocast, renormalized in float32)."""
+def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -> np.ndarray:
+    """Codes (N, D) float32 of uint8 images (N, S, S, 3)."""
     net.eval()
     out = []
     for i in range(0, len(images), batch_size):
         x = roi_tensor(images[i : i + batch_size])
-        if precision == "bf16":
-            with autocast("bf16"):
-                codes = net.encode(x).float()
-            out.append(F.normalize(codes, dim=1).numpy())
-        else:
-            out.append(net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x).numpy())
+        out.append(net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x).numpy())
     return np.concatenate(out) if out else np.zeros((0, net.cfg.code_dim), np.float32)
 
 
@@ -108,9 +94,8 @@ def build_codebook(
     renderer=None,
     batch_size: int = 512,
     progress: bool = False,
-    precision: str = "auto",
 ) -> Codebook:
-    """Render every viewpoint of ``grid``, rotate in-plane, encode (``precision``: :mod:`selfpose.precision`): the object's codebook."""
+    """Render every viewpoint of ``grid``, rotate in-plane, encode: the object's codebook."""
     from tqdm import tqdm
 
     from selfpose.render.renderer import Renderer
@@ -126,19 +111,15 @@ def build_codebook(
         if own:
             renderer.release()
     n_ip = grid.shape[2]
-    encoding = resolve(precision)
     codes = np.empty((grid.n_views, n_ip, net.cfg.code_dim), np.float32)
     for k in tqdm(range(n_ip), desc=f"codebook {model.name}", unit="in-plane", disable=not progress):
         rotated = images if k == 0 else rotate_in_plane(images, k * grid.step)
-        codes[:, k] = encode_images(net, rotated, batch_size, precision=encoding)
-    return Codebook(grid=grid, codes=codes.reshape(grid.size, -1), model_hash=model.content_hash, weights_hash=weights_hash(net), render_depth=render_depth,
-                    precision=encoding)
+        codes[:, k] = encode_images(net, rotated, batch_size)
+    return Codebook(grid=grid, codes=codes.reshape(grid.size, -1), model_hash=model.content_hash, weights_hash=weights_hash(net), render_depth=render_depth)
 
 
-def codebook_path(cache_dir, model: ObjectModel, net: Autoencoder, grid: RotationGrid, precision: str = "auto") -> Path:
-    """Where the codebook of ``net`` encoded with ``precision`` is cached (float32 ones without a suffix)."""
-    suffix = "-bf16" if resolve(precision) == "bf16" else ""
-    return resolve_cache_dir(cache_dir) / "codebooks" / f"{model.name}-{model.short_hash}-{weights_hash(net)[:12]}-{grid.step_deg:g}deg{suffix}.npz"
+def codebook_path(cache_dir, model: ObjectModel, net: Autoencoder, grid: RotationGrid) -> Path:
+    return resolve_cache_dir(cache_dir) / "codebooks" / f"{model.name}-{model.short_hash}-{weights_hash(net)[:12]}-{grid.step_deg:g}deg.npz"
 
 
 def save_codebook(path: Path, book: Codebook) -> None:
@@ -150,7 +131,6 @@ def save_codebook(path: Path, book: Codebook) -> None:
         model_hash=book.model_hash,
         weights_hash=book.weights_hash,
         render_depth=book.render_depth,
-        precision=book.precision,
     )
     atomic_write_bytes(Path(path), buf.getvalue())
 
@@ -161,19 +141,17 @@ def load_codebook(path: Path) -> Codebook:
         codes = z["codes"]
         if codes.shape[0] != grid.size:
             raise ValueError(f"codebook {path} has {codes.shape[0]} entries, its grid {grid.size}")
-        precision = str(z["precision"]) if "precision" in z.files else "fp32"
-        return Codebook(grid, codes, str(z["model_hash"]), str(z["weights_hash"]), float(z["render_depth"]), precision)
+        return Codebook(grid, codes, str(z["model_hash"]), str(z["weights_hash"]), float(z["render_depth"]))
 
 
-def cached_codebook(model: ObjectModel, net: Autoencoder, grid: RotationGrid, render_depth: float, cache_dir=None, renderer=None, progress: bool = False,
-                    precision: str = "auto") -> Codebook:
-    """The codebook from the cache, built and stored first if missing (keyed by model, weights, grid and precision)."""
-    path = codebook_path(cache_dir, model, net, grid, precision)
+def cached_codebook(model: ObjectModel, net: Autoencoder, grid: RotationGrid, render_depth: float, cache_dir=None, renderer=None, progress: bool = False) -> Codebook:
+    """The codebook from the cache, built and stored first if missing (keyed by model, weights, grid)."""
+    path = codebook_path(cache_dir, model, net, grid)
     if path.exists():
         try:
             return load_codebook(path)
         except (OSError, ValueError, KeyError):
             pass  # damaged: rebuild
-    book = build_codebook(model, net, grid, render_depth, renderer=renderer, progress=progress, precision=precision)
+    book = build_codebook(model, net, grid, render_depth, renderer=renderer, progress=progress)
     save_codebook(path, book)
     return book
