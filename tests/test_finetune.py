@@ -150,6 +150,30 @@ def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(roo
     assert seg_only.data["real_rois"] == dict.fromkeys(parent.autoencoders, 0) and seg_only.settings["autoencoders"] == "the parent's"
 
 
+def test_a_set_fine_tuned_beside_another_finds_its_network_trained_when_its_own_call_comes(root, models, parents, renderer, tmp_path, monkeypatch):
+    import selfpose.train.finetune as finetune
+
+    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+    seg, aes = parents
+    parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
+    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+    scenes = dataset_scenes(root)
+    other = scenes[:1]  # another set's data: another segmentation network
+    beside = finetune.finetune_jobs(parent, profile, models, other, autoencoders=False)
+    assert [j.title for j in beside] == ["fine-tune segmentation"]
+
+    child = finetune_perception(parent, profile, models, scenes, "tiny-r1", progress=False, renderer=renderer, beside=beside)
+    assert set(child.autoencoders) == set(NAMES) and child.autoencoders != parent.autoencoders  # the child's own results, not the beside job's
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(finetune, "mixed_scene_batches", no_training)  # made only where a step is left to train
+    seg_only = finetune_perception(parent, profile, models, other, "tiny-r1-one-scene", progress=False, renderer=renderer, autoencoders=False)
+    assert seg_only.segmentation != child.segmentation
+    assert load_checkpoint(seg_only.segmentation, "segmentation").step == FT.segmentation_steps
+
+
 def test_autoencoder_finetuning_lowers_the_reconstruction_error_of_real_rois(root, models, parents, renderer, tmp_path):
     from selfpose.data.roi_views import RoiViews
     from selfpose.perception.autoencoder import bootstrapped_l2

@@ -76,6 +76,32 @@ def test_loop_and_experiment_run_only_what_they_need(tmp_path, monkeypatch):
         job.run_experiment("table3")
 
 
+_FINETUNE = MainJob._finetune
+
+
+def test_the_last_fine_tuning_trains_the_ablations_network_beside_its_own_when_the_ablation_follows(tmp_path, monkeypatch):
+    import selfpose.train.finetune as finetune
+    import selfpose.train.registry as registry
+
+    fine_tunings: list[tuple[str, bool, list]] = []
+    monkeypatch.setattr(registry, "get_set", lambda name, cache_dir=None: name)
+    monkeypatch.setattr(finetune, "finetune_jobs", lambda parent, profile, models, scenes, **kw: [("jobs of", parent, tuple(scenes), kw["autoencoders"])])
+    monkeypatch.setattr(finetune, "finetune_perception", lambda parent, profile, models, scenes, name, autoencoders=True, beside=(), **kw:
+                        fine_tunings.append((name, autoencoders, list(beside))))
+    monkeypatch.setattr(MainJob, "ablation_scenes", lambda self: [tmp_path / "per-frame-scene"])
+    calls: list[str] = []
+    _recording(monkeypatch, calls)
+    monkeypatch.setattr(MainJob, "_finetune", _FINETUNE)  # the real one, on the recorded fine-tunings
+
+    _job(tmp_path / "loop", RunSettings(rounds=2)).run_rounds()  # no ablation follows: each round's own networks only
+    assert fine_tunings == [("quick-r1", True, []), ("quick-r2", True, [])]
+
+    fine_tunings.clear()
+    _job(tmp_path / "run", RunSettings(rounds=2)).run()
+    ablation = ("jobs of", "quick-synthetic", (tmp_path / "per-frame-scene",), False)
+    assert fine_tunings == [("quick-r1", True, []), ("quick-r2", True, [ablation]), ("quick-r2-per-frame", False, [])]
+
+
 # -- the experiments on a tiny run -------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -179,6 +179,7 @@ class MainJob:
         self.state = RunState.open(self.out, self.profile.name, self.settings)
         self.catalog = Catalog(cache_dir)
         self._perception: dict[str, object] = {}
+        self._planned: set[str] = set()  # the stages this run() goes through (the last fine-tuning trains the ablation's network beside its own)
         self.harness = harness(self)
 
     # -- paths and sets ----------------------------------------------------------------------
@@ -267,6 +268,7 @@ class MainJob:
 
     def run(self, only: Callable[[str], bool] | None = None) -> Path | None:
         """Every stage in order (those ``only`` accepts); the report's path, None when stopped early or without a report."""
+        self._planned = {name for name, _, _ in self.steps() if only is None or only(name)}
         for name, title, work in self.steps():
             if only is not None and not only(name):
                 continue
@@ -332,14 +334,19 @@ class MainJob:
                  f"{summary.interventions} interventions")
 
     def _finetune(self, r: int) -> None:
-        from selfpose.train.finetune import finetune_perception
+        from selfpose.train.finetune import finetune_jobs, finetune_perception
         from selfpose.train.registry import get_set
 
         scenes = self.train_scenes(1.0, rounds=r)
         parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
         models = {n: self.catalog.get(n) for n in self.profile.objects}
+        beside = []
+        if r == self.settings.rounds and "ablation" in self._planned and not self.state.done("ablation") and self.ablation_scenes():
+            # the ablation's segmentation network trains in this pool (cached for its stage, which then only registers it):
+            # alone, one network in one process, it kept the second core half idle (docs/scale.md)
+            beside = finetune_jobs(parent, self.profile, models, self.ablation_scenes(), cache_dir=self.cache_dir, autoencoders=False)
         finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress,
-                            workers=self.train_workers)
+                            workers=self.train_workers, beside=beside)
 
     def _splits(self) -> None:
         from selfpose.train.finetune import finetune_perception
@@ -352,12 +359,17 @@ class MainJob:
                 finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress,
                                     workers=self.train_workers)
 
-    def _ablation(self) -> None:
+    def ablation_scenes(self) -> list[Path]:
+        """Every round's scenes as the per-frame ablation labelled them."""
         from selfpose.data.bop import dataset_scenes
+
+        return [p for r in range(1, self.settings.rounds + 1) if (self.ablation_root(r) / "objects.json").is_file() for p in dataset_scenes(self.ablation_root(r))]
+
+    def _ablation(self) -> None:
         from selfpose.train.finetune import finetune_perception
         from selfpose.train.registry import get_set
 
-        scenes = [p for r in range(1, self.settings.rounds + 1) if (self.ablation_root(r) / "objects.json").is_file() for p in dataset_scenes(self.ablation_root(r))]
+        scenes = self.ablation_scenes()
         if not scenes:
             self.say("    no frame passed the gate for every object: nothing to fine-tune the ablation on")
             return

@@ -22,6 +22,7 @@ whole registered model set and registers the result.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -275,7 +276,7 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
 
 def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
                         settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
-                        renderer=None, workers: int | None = 1, autoencoders: bool = True) -> ModelSet:
+                        renderer=None, workers: int | None = 1, autoencoders: bool = True, beside: Sequence[TrainJob] = ()) -> ModelSet:
     """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``.
 
     PoseCNN's rotation head is fine-tuned too where ``parent`` has one, beside the new segmentation network.
@@ -284,18 +285,19 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
     ``autoencoders=False`` fine-tunes the segmentation network alone and keeps the parent's
     auto-encoders (and so its codebooks), recorded with 0 steps: for an experiment that
     scores segmentation only (Table I's per-frame ablation).
+    ``beside``: other trainings (:func:`finetune_jobs` of another set, say) run in the same pool after
+    this set's segmentation network, so that their networks are cached when their own call comes; their
+    results are not read here.
     """
     if not scenes:
         raise ValueError("no collected scenes to fine-tune on")
     settings = settings or profile.finetune
     seed = profile.seed if seed is None else seed
     classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
-    jobs = [TrainJob("fine-tune segmentation", settings.segmentation_steps,
-                     partial(_segmentation_job, Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, list(scenes), seed, cache_dir))]
-    jobs += [TrainJob(f"fine-tune auto-encoder {obj}", settings.autoencoder_steps,
-                      partial(_autoencoder_job, Path(path), models[obj], profile.autoencoder, settings, list(scenes), seed, cache_dir, parent.codebook_step_deg))
-             for obj, path in parent.autoencoders.items() if autoencoders]
-    seg, *done = train_side_by_side(jobs, workers=workers, progress=progress, renderer=renderer, title="fine-tune perception")
+    jobs = finetune_jobs(parent, profile, models, scenes, settings=settings, seed=seed, cache_dir=cache_dir, autoencoders=autoencoders)
+    beside = list(beside)
+    seg, *done = train_side_by_side([jobs[0], *beside, *jobs[1:]], workers=workers, progress=progress, renderer=renderer, title="fine-tune perception")
+    done = done[len(beside):]
     if not autoencoders:
         done = [(path, 0) for path in parent.autoencoders.values()]  # the parent's, not fine-tuned
     aes = {obj: path for obj, (path, _) in zip(parent.autoencoders, done)}
@@ -313,6 +315,19 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
 
         entry = set_rotation_head(entry, profile, models, cache_dir=cache_dir, progress=progress, renderer=renderer)
     return entry
+
+
+def finetune_jobs(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], *, settings: FinetuneSettings | None = None,
+                  seed: int | None = None, cache_dir=None, autoencoders: bool = True) -> list[TrainJob]:
+    """The trainings :func:`finetune_perception` runs for ``parent`` on ``scenes``: its segmentation network first, then (``autoencoders``) one per object."""
+    settings = settings or profile.finetune
+    seed = profile.seed if seed is None else seed
+    classes = list(load_checkpoint(parent.segmentation, SEGMENTATION_KIND).meta["classes"])
+    jobs = [TrainJob("fine-tune segmentation", settings.segmentation_steps,
+                     partial(_segmentation_job, Path(parent.segmentation), [models[n] for n in classes], profile.segmentation, settings, list(scenes), seed, cache_dir))]
+    return jobs + [TrainJob(f"fine-tune auto-encoder {obj}", settings.autoencoder_steps,
+                            partial(_autoencoder_job, Path(path), models[obj], profile.autoencoder, settings, list(scenes), seed, cache_dir, parent.codebook_step_deg))
+                   for obj, path in parent.autoencoders.items() if autoencoders]
 
 
 def _segmentation_job(parent: Path, models, cfg, settings, scenes, seed, cache_dir, *, renderer, progress, on_step) -> Path:
