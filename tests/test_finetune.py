@@ -117,11 +117,17 @@ def _segmentation_loss_on_real(ckpt, scenes) -> float:
         return float(segmentation_loss(net(batch["rgb"]), batch["labels"], batch["directions"], batch["centre_depth"])["total"])
 
 
-def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(root, models, parents, renderer, tmp_path, monkeypatch):
-    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
+def _registered_parent(parents, cache, monkeypatch) -> tuple[ModelSet, Profile]:
+    """The tiny synthetic networks registered as ``tiny-synthetic`` in the cache ``cache``, and their profile."""
+    monkeypatch.setenv("SELFPOSE_CACHE", str(cache))
     seg, aes = parents
     parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
-    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+    return parent, Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+
+
+def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(root, models, parents, renderer, tmp_path, monkeypatch):
+    seg, _ = parents
+    parent, profile = _registered_parent(parents, tmp_path / "cache", monkeypatch)
     scenes = dataset_scenes(root)
     before = _segmentation_loss_on_real(seg, scenes)
 
@@ -153,10 +159,7 @@ def test_finetuning_lowers_the_loss_on_collected_data_and_records_provenance(roo
 def test_a_set_fine_tuned_beside_another_finds_its_network_trained_when_its_own_call_comes(root, models, parents, renderer, tmp_path, monkeypatch):
     import selfpose.train.finetune as finetune
 
-    monkeypatch.setenv("SELFPOSE_CACHE", str(tmp_path / "cache"))
-    seg, aes = parents
-    parent = register(ModelSet(name="tiny-synthetic", profile="tiny", segmentation=str(seg), autoencoders={n: str(p) for n, p in aes.items()}, codebook_step_deg=30.0))
-    profile = Profile(name="tiny", objects=NAMES, segmentation=SEG, autoencoder=AE, finetune=FT)
+    parent, profile = _registered_parent(parents, tmp_path / "cache", monkeypatch)
     scenes = dataset_scenes(root)
     other = scenes[:1]  # another set's data: another segmentation network
     beside = finetune.finetune_jobs(parent, profile, models, other, autoencoders=False)
