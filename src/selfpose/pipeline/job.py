@@ -341,10 +341,11 @@ class MainJob:
         parent = get_set(f"{self.profile.name}-synthetic", self.cache_dir)
         models = {n: self.catalog.get(n) for n in self.profile.objects}
         beside = []
-        if r == self.settings.rounds and "ablation" in self._planned and not self.state.done("ablation") and self.ablation_scenes():
+        if r == self.settings.rounds and "ablation" in self._planned and not self.state.done("ablation"):
             # the ablation's segmentation network trains in this pool (cached for its stage, which then only registers it):
             # alone, one network in one process, it kept the second core half idle (docs/scale.md)
-            beside = finetune_jobs(parent, self.profile, models, self.ablation_scenes(), cache_dir=self.cache_dir, autoencoders=False)
+            per_frame = self.ablation_scenes()
+            beside = finetune_jobs(parent, self.profile, models, per_frame, cache_dir=self.cache_dir, autoencoders=False) if per_frame else []
         finetune_perception(parent, self.profile, models, scenes, self.round_set_name(r), cache_dir=self.cache_dir, progress=self.progress,
                             workers=self.train_workers, beside=beside)
 
