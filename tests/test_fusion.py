@@ -206,3 +206,55 @@ def test_silhouettes_are_cut_as_the_foreground_is_before_they_are_compared(rende
         assert cut[n].fused, cut[n].reason
         assert np.median(cut[n].coverage) > np.median(uncut[n].coverage) + 0.01, (n, np.median(cut[n].coverage), np.median(uncut[n].coverage))
         assert np.median(cut[n].coverage) > 0.95
+
+
+BOX_POSE = make_transform(rot_z(0.5), [0.02, 0.01, 0.055])  # the pudding box standing on its 35 × 89 mm end
+
+
+@pytest.fixture(scope="module")
+def box_scene(renderer):
+    """The pudding box alone in 12 views over 110° of azimuth: depth and what stands there at the true cameras."""
+    model = Catalog().get("pudding_box")
+    views, true_cams = [], []
+    for az in np.radians(np.linspace(0.0, 110.0, 12)):
+        eye = 0.6 * np.array([np.cos(az) * np.cos(0.7), np.sin(az) * np.cos(0.7), np.sin(0.7)])
+        T_true = look_at(eye, np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
+        out = renderer.render(K, SIZE, [(model, invert(T_true) @ BOX_POSE)])
+        views.append(SceneView(out.depth, K, T_true, foreground=out.mask > 0))
+        true_cams.append(T_true)
+    return {"pudding_box": model}, {"pudding_box": cached_sdf(model)}, views
+
+
+def _box_labels(box_scene, renderer, turn: np.ndarray, **settings):
+    """Fuse the box from candidates (gate and shape check passed) that are its true pose turned by ``turn`` (3, 3) about its centre."""
+    models, sdfs, views = box_scene
+    for v in views:
+        v.candidates = {"pudding_box": invert(v.T_base_cam) @ BOX_POSE @ make_transform(turn, np.zeros(3))}
+        v.shape_candidates = dict(v.candidates)
+    return SceneFusion(models, sdfs, renderer, FusionSettings(**settings))(views, ["pudding_box"]).objects["pudding_box"]
+
+
+def _box_error(o, model) -> float:
+    T = o.T_base_obj
+    return add_s(T[:3, :3], T[:3, 3], BOX_POSE[:3, :3], BOX_POSE[:3, 3], model.vertices)
+
+
+def test_a_box_every_view_passed_turned_90_degrees_is_labelled_at_its_pose_once_fusion_tries_the_turns(box_scene, renderer):
+    """Every candidate has the box's 89 and 110 mm sides swapped (turned 90° about its 35 mm axis); the refinement fits each face
+    to the depth: without the turns no label is right; with them the turned pose covers what stands there and replaces the voted one."""
+    model = box_scene[0]["pudding_box"]
+    voted = _box_labels(box_scene, renderer, rot_x(np.pi / 2), turns=False)
+    assert not voted.fused or _box_error(voted, model) > 0.005, (voted.reason, _box_error(voted, model))
+    box = _box_labels(box_scene, renderer, rot_x(np.pi / 2))
+    assert box.fused, box.reason
+    assert box.turned.endswith("about x"), box.turned
+    assert _box_error(box, model) < 0.003
+    assert len(box.explained) >= 10 and box.median_coverage > max(voted.median_coverage, 0.9)
+
+
+def test_a_box_fused_at_its_pose_is_not_turned(box_scene, renderer):
+    model = box_scene[0]["pudding_box"]
+    for gain in (FusionSettings().turn_min_gain, 0.0):  # with no margin every turn is tried, and each covers less
+        box = _box_labels(box_scene, renderer, np.eye(3), turn_min_gain=gain)
+        assert box.fused and box.turned == "", (box.reason, box.turned)
+        assert _box_error(box, model) < 0.003

@@ -66,6 +66,13 @@ does not fit views spread over 100° of azimuth; fusion uses that:
    pudding box turned 90° so that its 89 mm side stood where its 110 mm side
    stands passed depth in 20 of 28 views and was labelled 12 mm off (median
    IoU 0.81; labels within 4 mm: 0.89–1.00, the metal can's 0.90, docs/collection.md).
+5. **turns**: that pudding box fits every view's depth, and a colour gate near its
+   threshold passed it in 14 views of 30 (its 0.857 coverage passed too). Every
+   accepted object whose median coverage leaves room is tried turned by a quarter,
+   half and three-quarter turn about each of its axes (the turns its shape shows),
+   each refined and explained as above; a turn that step 4 accepts, that explains as
+   many views and covers what stands there by ``turn_min_gain`` more replaces the
+   pose (:meth:`SceneFusion.turn`).
 
 Nothing here sees the truth: candidates come from the tracker, depth and camera
 poses from the robot.
@@ -75,7 +82,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import gtsam
@@ -84,8 +91,9 @@ from scipy.spatial import cKDTree
 
 from selfpose.estimation.evaluation import depth_agreement
 from selfpose.estimation.refine import object_points
-from selfpose.geometry import backproject, invert
+from selfpose.geometry import backproject, invert, make_transform
 from selfpose.objects.model import ObjectModel
+from selfpose.rotations import rot_x, rot_y, rot_z
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,9 @@ class FusionSettings:
     max_colour_share: float = 0.5  # ... when their colour candidates gave no consensus and are fewer than this share of them
     silhouette_min_iou: float = 0.7  # a shape-only object's rendered silhouette against the foreground blobs it touches, per view
     min_coverage_iou: float = 0.85  # every fused object: the median over the views it explains of that IoU (its pixels with depth)
+    turns: bool = True  # every accepted object's pose against itself turned by 90°, 180°, 270° about each of its axes (step 5)
+    turn_min_gain: float = 0.04  # a turned pose replaces it when its median coverage is this much higher, explaining as many views
+    turn_same_m: float = 0.003  # a turn within this shape distance of the pose, or of a turn tried before, is the same shape (not tried)
 
 
 @dataclass
@@ -152,6 +163,12 @@ class FusedObject:
     reason: str = ""  # why it was refused ("" if fused)
     shape_only: bool = False  # it voted over the shape check alone (colour could not judge it in this scene)
     coverage: list[float] = field(default_factory=list)  # per explained view with a known foreground: the IoU of its measured silhouette
+    turned: str = ""  # the turn of its voted pose that fusion kept instead (step 5, e.g. "90° about x"); "" if none
+
+    @property
+    def median_coverage(self) -> float:
+        """The median of ``coverage`` (0 when no explained view had a foreground)."""
+        return float(np.median(self.coverage)) if self.coverage else 0.0
 
     @property
     def fused(self) -> bool:
@@ -257,7 +274,7 @@ class SceneFusion:
     def __call__(self, views: Sequence[SceneView], names: Sequence[str]) -> SceneFusionResult:
         """Fuse ``views`` of the objects ``names``; every name gets a :class:`FusedObject`, fused or refused with its reason."""
         s = self.settings
-        times = dict.fromkeys(("consensus", "refinement", "explanation"), 0.0)
+        times = dict.fromkeys(("consensus", "refinement", "explanation", "turns"), 0.0)
         t0 = time.perf_counter()
         objects = {n: self.vote(n, views) for n in names}
         times["consensus"] = time.perf_counter() - t0
@@ -267,8 +284,14 @@ class SceneFusion:
             self._refine(views, objects, T_base_cams)
         times["refinement"] = time.perf_counter() - t0
         t0 = time.perf_counter()
+        accepted = [n for n, o in objects.items() if o.fused]
         self._explain(views, objects, T_base_cams)
         times["explanation"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if s.turns:
+            for n in accepted:
+                objects[n] = self.turn(views, objects, T_base_cams, n)
+        times["turns"] = time.perf_counter() - t0
         return SceneFusionResult(objects, T_base_cams, times)
 
     # -- 1, 2: consensus and acceptance -------------------------------------------------------------
@@ -342,32 +365,94 @@ class SceneFusion:
 
     # -- 4: explanation ---------------------------------------------------------------------------
 
-    def _explain(self, views, objects, T_base_cams) -> None:
-        s = self.settings
+    def _explain(self, views, objects, T_base_cams, only: str | None = None) -> None:
+        """Step 4 for every object (``only``: for that one alone, the others rendered where they are); in place."""
         placed = [n for n, o in objects.items() if o.T_base_obj is not None]  # refused ones still occlude
+        judged = placed if only is None else [only]
         for v, view in enumerate(views):
             if not placed:
                 break
             render, ids = self._render(view, placed, objects, T_base_cams[v])
-            for n in placed:
-                o = objects[n]
-                measured = (render.mask == ids[n]) & (view.depth > 0)  # depth holes (a metal lid) neither agree nor disagree
-                if measured.sum() < s.min_visible_px:
+            for n in judged:
+                self._judge(view, v, render, ids[n], objects[n])
+        for n in objects if only is None else [only]:
+            self._decide(objects[n])
+
+    def _judge(self, view: SceneView, v: int, render, own_id: int, o: FusedObject) -> None:
+        """Whether ``o``'s rendered pose explains view ``v`` (step 4); counts it in ``o.seen``, ``o.explained``, ``o.coverage``."""
+        s = self.settings
+        measured = (render.mask == own_id) & (view.depth > 0)  # depth holes (a metal lid) neither agree nor disagree
+        if measured.sum() < s.min_visible_px:
+            return
+        o.seen += 1
+        error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m, clip_m=s.margin_m)
+        if error <= s.max_depth_error_m and agreement >= s.min_agreement and (not o.shape_only or self._silhouette_fits(view, render, own_id)):
+            o.explained.append(v)
+            if view.foreground is not None:
+                o.coverage.append(self._coverage(view, render, own_id))
+
+    def _decide(self, o: FusedObject) -> None:
+        """Refuse an accepted ``o`` whose pose explains too few of its views or leaves what stands there uncovered (step 4)."""
+        s = self.settings
+        own = [v for v in o.inliers if v in o.explained]
+        if o.fused and len(own) < s.min_explained_share * len(o.inliers):
+            what = "depth and silhouette" if o.shape_only else "depth"
+            o.reason = f"the fused pose explains the {what} in {len(own)} of the {len(o.inliers)} views that verified it"
+        elif o.fused and o.coverage and o.median_coverage < s.min_coverage_iou:
+            o.reason = (f"the fused pose leaves what stands there uncovered: its silhouette's IoU with it is "
+                        f"{o.median_coverage:.2f} (median of {len(o.coverage)} views) < {s.min_coverage_iou:g}")
+
+    # -- 5: the turns ----------------------------------------------------------------------------------
+
+    def turn(self, views, objects, T_base_cams, name: str) -> FusedObject:
+        """Step 5: ``name``'s fused object, or the same with its pose turned about one of the model's axes where that covers what stands there better.
+
+        A box whose sides differ by a couple of centimetres fits the depth of every
+        view turned 90° too (each face the camera sees where it is, the box shifted by
+        half their difference), and a colour gate near its threshold (a look that
+        differs from the model) passes it. What tells the two apart is the silhouette:
+        the turned box leaves a strip of what stands there uncovered. Each quarter,
+        half and three-quarter turn about the model's x, y, z that the shape shows (its
+        shape distance from the pose and from every turn tried before at least
+        ``turn_same_m``: a box's half turns, a can's turns about its axis, the foam
+        brick's swap of its 51 and 52 mm sides are not tried) is refined against the
+        same views (cameras as corrected, their corrections not kept) and explained as
+        in step 4. The turn with the highest median coverage replaces the pose when
+        step 4 accepts it, it explains at least as many views and its coverage is at
+        least ``turn_min_gain`` higher (a right pose is not flipped on noise); a pose
+        whose coverage is within ``turn_min_gain`` of 1 is kept without trying any.
+        """
+        s = self.settings
+        voted = best = objects[name]
+        if voted.T_base_obj is None or voted.median_coverage + s.turn_min_gain > 1.0:  # no turn could cover it that much better
+            return voted
+        points = self.shape_points(name)
+        tried = [voted.T_base_obj]
+        for axis, rot in enumerate((rot_x, rot_y, rot_z)):
+            for quarter in (1, 2, 3):
+                T = voted.T_base_obj @ make_transform(rot(quarter * np.pi / 2), np.zeros(3))
+                if any(shape_distance(points, T, U) < s.turn_same_m for U in tried):
                     continue
-                o.seen += 1
-                error, agreement = depth_agreement(view.depth, render.depth, measured, s.margin_m, clip_m=s.margin_m)
-                if error <= s.max_depth_error_m and agreement >= s.min_agreement and (not o.shape_only or self._silhouette_fits(view, render, ids[n])):
-                    o.explained.append(v)
-                    if view.foreground is not None:
-                        o.coverage.append(self._coverage(view, render, ids[n]))
-        for o in objects.values():
-            own = [v for v in o.inliers if v in o.explained]
-            if o.fused and len(own) < s.min_explained_share * len(o.inliers):
-                what = "depth and silhouette" if o.shape_only else "depth"
-                o.reason = f"the fused pose explains the {what} in {len(own)} of the {len(o.inliers)} views that verified it"
-            elif o.fused and o.coverage and np.median(o.coverage) < s.min_coverage_iou:
-                o.reason = (f"the fused pose leaves what stands there uncovered: its silhouette's IoU with it is "
-                            f"{np.median(o.coverage):.2f} (median of {len(o.coverage)} views) < {s.min_coverage_iou:g}")
+                tried.append(T)
+                trial = replace(voted, T_base_obj=T, explained=[], coverage=[], seen=0, reason="", turned=f"{90 * quarter}° about {'xyz'[axis]}")
+                here = {**objects, name: trial}
+                self._refine_one(views, here, T_base_cams, name)
+                self._explain(views, here, T_base_cams, only=name)
+                if (trial.fused and len(trial.explained) >= len(voted.explained) and trial.median_coverage >= voted.median_coverage + s.turn_min_gain
+                        and trial.median_coverage > best.median_coverage):
+                    best = trial
+        return best
+
+    def _refine_one(self, views, objects, T_base_cams, name: str) -> None:
+        """Step 3 for ``name`` alone, the others fixed where they are and the cameras free around ``T_base_cams`` (their corrections dropped); in place."""
+        s = self.settings
+        T_obj = {name: objects[name].T_base_obj.copy()}
+        for _ in range(s.rounds):
+            pts = {k: p for k, p in self.view_points(views, objects, T_base_cams).items() if k[1] == name}
+            if not pts:
+                return
+            solve_scene(pts, T_obj, [T.copy() for T in T_base_cams], T_base_cams, sorted({v for v, _ in pts}), self._sdf, s)
+            objects[name].T_base_obj = T_obj[name].copy()
 
     def _coverage(self, view: SceneView, render, own_id: int, measured: bool = True) -> float:
         """IoU of the object's rendered pixels (those with depth where ``measured``) with the foreground blobs they touch (less every other rendered object).
@@ -443,6 +528,9 @@ def solve_scene(points: Mapping[tuple[int, str], np.ndarray], T_obj: dict[str, n
         graph.add(gtsam.CustomFactor(noise, keys, _sdf_factor(np.asarray(p, dtype=np.float64), sdf_of(n), np.asarray(T_fk[v], dtype=np.float64), s.huber_m)))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(s.iterations)
+    # gtsam's default ceiling on the damping (1e5) is small beside JᵀJ here (Σ (∇SDF / σ)² over thousands of points, ~1e9):
+    # started a centimetre off, every step it allowed was still a Gauss–Newton step, overshot, and the solver gave up where it began
+    params.setlambdaUpperBound(1e12)
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
     C = result.atPose3(hkey).matrix() if hand_eye else np.eye(4)
     for n in names:

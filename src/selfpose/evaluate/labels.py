@@ -49,12 +49,13 @@ def _accuracy_rows(errors: dict[str, list[float]]) -> list[list]:
     return rows
 
 
-def _fusion_cost(roots: Sequence[Path]) -> tuple[float, float, list[str], list[str]]:
+def _fusion_cost(roots: Sequence[Path]) -> tuple[float, float, list[str], list[str], list[str]]:
     """From the run logs: seconds of scene fusion, seconds of the scenes, each refusal as "object (scene i): why",
-    and each object fused from its shape alone as "object (scene i): n labelled frames"."""
+    each object fused from its shape alone as "object (scene i): n labelled frames", and each whose voted pose
+    fusion turned (step 5) as "object (scene i): the turn"."""
     from selfpose.collect.loop import read_run_log
 
-    fusion_s, scene_s, refused, shape_only = 0.0, 0.0, [], []
+    fusion_s, scene_s, refused, shape_only, turned = 0.0, 0.0, [], [], []
     for root in roots:
         for r in read_run_log(root):
             fusion_s += r.times.get("fusion", 0.0)
@@ -62,7 +63,8 @@ def _fusion_cost(roots: Sequence[Path]) -> tuple[float, float, list[str], list[s
             objects = {n: v for n, v in r.fusion.items() if not n.startswith("_")}
             refused += [f"{n} (scene {r.index}): {v['reason']}" for n, v in objects.items() if not v.get("fused")]
             shape_only += [f"{n} (scene {r.index}): {v['labelled']} frames" for n, v in objects.items() if v.get("fused") and v.get("shape_only")]
-    return fusion_s, scene_s, refused, shape_only
+            turned += [f"{n} (scene {r.index}): {v['turned']}" for n, v in objects.items() if v.get("fused") and v.get("turned")]
+    return fusion_s, scene_s, refused, shape_only, turned
 
 
 def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run_dir: Path | None = None, per_frame: Sequence[Path] = ()) -> Section:
@@ -93,7 +95,7 @@ def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run
             for n, v in (label_errors(root, catalog) or {}).items():
                 ablation[n].extend(v)
     per_hour = images / collect_s * 3600 if collect_s else float("nan")
-    fusion_s, scene_s, refused, shape_only = _fusion_cost(roots)
+    fusion_s, scene_s, refused, shape_only, turned = _fusion_cost(roots)
     text = [f"{images} images and {instances} instances collected in {collect_s / 60:.1f} min of collection: {per_hour:.0f} images per hour on this machine "
             "(the paper: about 545 per robot hour). Every saved label is scored against the world's truth of its frame (ADD-S)."]
     if scene_s:
@@ -101,6 +103,8 @@ def labels_section(roots: Sequence[Path], catalog, stages: dict[str, float], run
                     + (f"; it refused {'; '.join(refused)}." if refused else "; it refused no object."))
         text.append("Fused from their shape alone (no view's colour passed; depth and silhouette across the views): "
                     + ("; ".join(shape_only) if shape_only else "none") + ".")
+        text.append("Turned about one of their axes (the voted pose fit the depth but covered less of what stands there than a turn of it): "
+                    + ("; ".join(turned) if turned else "none") + ".")
     if unscored:
         text.append(f"Not scored (truth log does not pair with the saved images, e.g. after a resumed collection): {', '.join(unscored)}.")
     sheets = []
