@@ -52,3 +52,24 @@ def test_scores_of_different_images_are_refused():
     rng = np.random.default_rng(2)
     with pytest.raises(ValueError, match="same images"):
         f1_difference(_score(_images(rng, 3, 0.1)), _score(_images(rng, 4, 0.1)))
+
+
+def test_views_of_one_scene_are_resampled_together():
+    """12 scenes of 4 identical views: the interval resamples the 12 scenes (it equals the 12 views' own, F1 pooling the counts),
+    where counting the 48 images as independent draws would narrow it."""
+    rng = np.random.default_rng(3)
+    worse, better = _images(rng, 12, 0.3), _images(rng, 12, 0.2)
+
+    def scenes(images, views):
+        s = SegmentationScore(["a", "b"])
+        for k, (pred, truth) in enumerate(images):
+            for _ in range(views):
+                s.add(pred, truth, group=k)
+        return s
+
+    grouped = f1_difference(scenes(worse, 4), scenes(better, 4))["mean"]
+    assert grouped == pytest.approx(f1_difference(scenes(worse, 1), scenes(better, 1))["mean"])
+    flat = f1_difference(_score([x for x in worse for _ in range(4)]), _score([x for x in better for _ in range(4)]))["mean"]
+    assert flat[0] == pytest.approx(grouped[0])
+    assert flat[2] - flat[1] < 0.7 * (grouped[2] - grouped[1])
+    assert scenes(worse, 4).scenes == 12 and _score(worse).scenes is None

@@ -100,7 +100,7 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
             if c != "synthetic":
                 gains[c] = f1_difference(scores["synthetic"], scores[c])
         names = [*objects, "mean"]
-        tables.append(Table(f"F1 gain over synthetic only, with its 95% interval (paired bootstrap over the {len(scores['synthetic'].per_image)} images)",
+        tables.append(Table(f"F1 gain over synthetic only, with its 95% interval (paired bootstrap over {_resampled(scores['synthetic'])})",
                             ["object", *[f"{c} − synthetic" for c in gains]],
                             [[n.upper() if n == "mean" else n, *[_interval(gains[c][n]) for c in gains]] for n in names]))
     section = Section(
@@ -109,11 +109,22 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
               "from them with a share of the self-labelled training scenes (labels from scene fusion). The paper: 60.8 → 88.7 mean over 20 objects.",
               *([f"The column '{PER_FRAME_LABEL}' is the ablation: the same collected frames, labelled as the loop before scene fusion labelled "
                  "them (a frame where every object's own pose passed the single-frame gate)."] if PER_FRAME_LABEL in f1 else []),
-              f"{len(next(iter(scores.values())).per_image)} held-out images; a gain whose interval holds 0 cannot be told from the noise of these images."],
+              f"{_images_of(next(iter(scores.values())))}; a gain whose interval holds 0 cannot be told from the noise of these images."],
         tables=tables, plots=[plot], figures={"f1": f1, "gain": {c: {n: list(v) for n, v in g.items()} for c, g in gains.items()}},
     )
     write_section(run_dir, section)
     return section
+
+
+def _images_of(score) -> str:
+    """"48 held-out images (12 scenes × 4 views)" or "48 held-out images" where the scenes are unknown."""
+    n, scenes = len(score.per_image), score.scenes
+    return f"{n} held-out images ({scenes} scenes)" if scenes else f"{n} held-out images"
+
+
+def _resampled(score) -> str:
+    """What the F1 gain's bootstrap resamples (:func:`~selfpose.evaluate.perception.f1_difference`)."""
+    return f"the {score.scenes} scenes, each with all its views" if score.scenes else f"the {len(score.per_image)} images"
 
 
 def _interval(d: tuple[float, float, float]) -> str:

@@ -126,12 +126,12 @@ def score_segmentation(perception, root: str | Path, classes: Sequence[str] | No
     classes = list(perception.classes if classes is None else classes)
     to_scored = np.array([0, *[classes.index(n) + 1 if n in classes else 0 for n in perception.classes]], np.int64)  # network label → scored label
     score = SegmentationScore(classes)
-    for scene in dataset_scenes(root):
+    for k, scene in enumerate(dataset_scenes(root)):
         gt = read_scene_gt(scene)
         for image_id in sorted(gt):
             rgb, depth, _ = read_image(scene, image_id)
             pred = to_scored[detector(rgb, depth).labels]
-            score.add(pred, truth_labels(scene, image_id, gt[image_id], names, classes, depth.shape))
+            score.add(pred, truth_labels(scene, image_id, gt[image_id], names, classes, depth.shape), group=k)
     return score
 
 

@@ -71,7 +71,7 @@ class SimulatedLearn:
             poses[label] = [asdict(r) for r in scores.records if r.name == job.name]
             job.say(f"    {label}: {job.name} F1 {seg[label].f1()[job.name]:.3f}, ADD-S AUC {scores.auc(name=job.name):.3f}; "
                     f"known objects' mean F1 {_mean(seg[label].f1(), job.known):.3f}")
-        doc = {"object": job.name, "before": job.parent.name, "after": job.learned_name, "images": len(seg["before"].per_image),
+        doc = {"object": job.name, "before": job.parent.name, "after": job.learned_name, "images": len(seg["before"].per_image), "scenes": seg["before"].scenes,
                "f1": {label: s.f1() for label, s in seg.items()}, "f1_gain": {n: list(v) for n, v in gain.items()}, "poses": poses}
         atomic_write_bytes(job.out / "learn_scores.json", json.dumps(doc, indent=1).encode())
 
@@ -115,7 +115,7 @@ def learn_section(doc: dict, stages: dict[str, float], images: list[Image] = ())
         text=[f"Before: model set {doc['before']}, {name} known by its auto-encoder only (found from depth, accepted on its shape). "
               f"After: {doc['after']}, its segmentation class and auto-encoder fine-tuned on the scenes the robot labelled. "
               f"Scored on {doc['images']} held-out images, each with {name} beside known objects (oracle truth); "
-              f"intervals are paired 95% bootstraps over the images."
+              f"intervals are paired 95% bootstraps over the {'scenes, each with all its views (F1), and over the images (pose)' if doc.get('scenes') else 'images'}."
               + (" Its catalog look was one plain colour; learning first gave it colours per vertex from the labelled views." if images else "")],
         images=list(images),
         tables=[

@@ -23,6 +23,7 @@ class SegmentationScore:
     fp: np.ndarray = field(default=None)  # type: ignore[assignment]
     fn: np.ndarray = field(default=None)  # type: ignore[assignment]
     per_image: list[np.ndarray] = field(default_factory=list)  # (3, C + 1) tp, fp, fn of every image added, for intervals
+    groups: list[int | None] = field(default_factory=list)  # per image added, the scene it shows (None: unknown), for intervals
 
     def __post_init__(self) -> None:
         n = len(self.classes) + 1
@@ -30,8 +31,8 @@ class SegmentationScore:
         self.fp = np.zeros(n, np.int64) if self.fp is None else self.fp
         self.fn = np.zeros(n, np.int64) if self.fn is None else self.fn
 
-    def add(self, predicted: np.ndarray, truth: np.ndarray) -> None:
-        """Accumulate one image's (H, W) predicted and true class maps."""
+    def add(self, predicted: np.ndarray, truth: np.ndarray, group: int | None = None) -> None:
+        """Accumulate one image's (H, W) predicted and true class maps; ``group``: the scene it is a view of, where known."""
         n = len(self.classes) + 1
         conf = np.bincount(truth.ravel().astype(np.int64) * n + predicted.ravel().astype(np.int64), minlength=n * n).reshape(n, n)
         tp = np.diag(conf)
@@ -40,6 +41,12 @@ class SegmentationScore:
         self.fp += fp
         self.fn += fn
         self.per_image.append(np.stack([tp, fp, fn]))
+        self.groups.append(group)
+
+    @property
+    def scenes(self) -> int | None:
+        """How many scenes the images show (None where an image's scene is unknown)."""
+        return None if None in self.groups else len(set(self.groups))
 
     def f1(self) -> dict[str, float]:
         """Per-object F1 = 2TP / (2TP + FP + FN) over all accumulated pixels (objects that never appear: NaN)."""
@@ -64,17 +71,25 @@ def _f1_of_counts(counts: np.ndarray) -> np.ndarray:
 def f1_difference(base: SegmentationScore, other: SegmentationScore, samples: int = 2000, level: float = 0.95, seed: int = 0) -> dict[str, tuple[float, float, float]]:
     """F1 of ``other`` minus F1 of ``base`` on the same images, per object and for the mean: (difference, low, high).
 
-    The interval is a paired percentile bootstrap over images (``samples`` resamples at
-    confidence ``level``): the same resampled images score both networks, so what two
-    networks share (a hard image) cancels. The mean is over the objects that appear.
+    The interval is a paired percentile bootstrap (``samples`` resamples at confidence
+    ``level``): the same resampled images score both networks, so what two networks share
+    (a hard image) cancels. Where every image's scene is known it resamples scenes, each
+    with all its views: views of one static scene share its objects' arrangement, and
+    counting them as independent would make the interval too narrow (12 scenes of 4 views
+    are not 48 draws). Else it resamples images. The mean is over the objects that appear.
     """
     if len(base.per_image) != len(other.per_image) or not base.per_image:
         raise ValueError(f"both scores need the same images, got {len(base.per_image)} and {len(other.per_image)}")
+    if base.groups != other.groups:
+        raise ValueError("both scores need the same images, in the same scenes")
     a, b = np.stack(base.per_image), np.stack(other.per_image)  # (N, 3, C + 1)
+    point = _f1_of_counts(b.sum(0)) - _f1_of_counts(a.sum(0))
+    if base.scenes is not None:  # one row of summed counts per scene
+        _, group = np.unique(np.array(base.groups), return_inverse=True)
+        a, b = (np.stack([x[group == g].sum(0) for g in range(group.max() + 1)]) for x in (a, b))
     idx = np.random.default_rng(seed).integers(0, len(a), (samples, len(a)))
     fa, fb = _f1_of_counts(a[idx].sum(1)), _f1_of_counts(b[idx].sum(1))  # (S, C)
     d = fb - fa
-    point = _f1_of_counts(b.sum(0)) - _f1_of_counts(a.sum(0))
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
     out = {}
     for i, name in enumerate(base.classes):
