@@ -71,8 +71,9 @@ def run_settings(profile: str) -> RunSettings:
     if profile == "quick":
         # Shortened to fit 45 min (docs/selfsupervision.md): one round of 7 scenes, Table I at synthetic and +100% only,
         # the pose figure on 8 held-out images and at 25 and 100 particles, one grasping scene. Table I is scored on
-        # 48 held-out images (12 scenes × 4 views): on 16, a 0.03 F1 change could not be told from noise.
-        return RunSettings(rounds=1, scenes_per_round=7, shares=(1.0,), heldout=HeldoutSettings(scenes=12, views_per_scene=4),
+        # 144 held-out images (36 scenes × 4 views; on 16 images a 0.03 F1 change could not be told from noise): its
+        # intervals resample scenes, and on 12 scenes the metal can's +0.044 had ±0.071, ±0.041 expected on 36.
+        return RunSettings(rounds=1, scenes_per_round=7, shares=(1.0,), heldout=HeldoutSettings(scenes=36, views_per_scene=4),
                            pose_images=8, particle_counts=(25, 100), grasp_scenes=1, grasp_objects=5)
     return RunSettings(rounds=3, scenes_per_round=60, heldout=HeldoutSettings(scenes=30, objects_per_scene=5, views_per_scene=8))
 
