@@ -535,7 +535,7 @@ class Collector:
         for n, o in result.objects.items():
             record.fusion[n] = {"fused": o.fused, "shape_only": o.shape_only, "reason": o.reason, "candidates": o.candidates, "inliers": len(o.inliers),
                                 "spread_deg": round(o.spread_deg, 1), "seen": o.seen, "labelled": len(o.explained) if o.fused else 0,
-                                "coverage": round(float(np.median(o.coverage)), 3) if o.coverage else None, "turned": o.turned}
+                                "coverage": round(o.median_coverage, 3) if o.coverage else None, "turned": o.turned}
             if o.fused:
                 self._verified.set(n, o.T_base_obj)  # what the interaction plans with
         record.fusion["_times"] = {k: round(v, 3) for k, v in result.times.items()}

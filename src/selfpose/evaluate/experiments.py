@@ -117,7 +117,7 @@ def table1(run_dir: Path, perceptions: Mapping[str, object], heldout: Path, say:
 
 
 def _images_of(score) -> str:
-    """"48 held-out images (12 scenes × 4 views)" or "48 held-out images" where the scenes are unknown."""
+    """"48 held-out images (12 scenes)", or "48 held-out images" where the images' scenes are unknown."""
     n, scenes = len(score.per_image), score.scenes
     return f"{n} held-out images ({scenes} scenes)" if scenes else f"{n} held-out images"
 
