@@ -5,13 +5,16 @@
 The quick profile's five objects stand in one scene; the camera takes the first
 ``--frames`` way points of the collection sweep; every variant tracks the same
 frames from the true poses of the first (the oracle is read only to start and to
-score). Variants:
+score); with ``--start-turn-deg`` each object starts turned by that angle about a
+random axis instead, a wrong pose taken as verified (what the challenge is for). Variants:
 
 - ``filter_every_frame``: the tracker before (the filter steps for every object on
   every frame; its pose and the carried verified one are both refined and gated);
 - ``carried_first``: as collection tracks now (the carried poses checked first; the
   filter only for objects whose carried pose fails, and every 4th frame in a row to
-  challenge a passing one);
+  challenge a passing one, where a probe of one particle at the carried pose finds its
+  rotation more than 15° away);
+- ``carried_first_full_challenge``: every challenge steps the filter (no probe), as before the probe;
 - ``carried_first_unchallenged``: the same without the challenge;
 - ``carried_first_two_rounds``: the carried poses refined in two rounds, as a fresh pose is (default: one);
 - ``carried_first_full_refinement``: the carried poses refined on up to 3000 points to a step of 1e-6, as a fresh pose
@@ -22,7 +25,7 @@ score). Variants:
 
 Per variant: median seconds per update and its rate, the median time per stage, how
 often each object's filter stepped, the share of object-frames that passed, and ADD-S
-against the truth (median, per frame, share over 2 cm).
+against the truth (median, per frame, share over 2 cm, share over 2 cm that the gate passed).
 """
 
 from __future__ import annotations
@@ -39,9 +42,11 @@ from selfpose.estimation.evaluation import Verdict
 from selfpose.estimation.initialization import InitSettings, ObjectPose, PoseInitializer
 from selfpose.estimation.tracking import PoseTracker, TrackSettings
 from selfpose.evaluate.estimation import match_truth
+from selfpose.geometry import make_transform
 from selfpose.machine import describe
 from selfpose.objects.catalog import Catalog
 from selfpose.render.renderer import Renderer
+from selfpose.rotations import axis_angle
 from selfpose.train.perception import load_perception
 from selfpose.train.profiles import get_profile
 from selfpose.world.config import WorldConfig
@@ -51,6 +56,7 @@ VARIANTS = {
     "filter_every_frame": TrackSettings(carried_first=False),
     "carried_first": TrackSettings(),
     "carried_first_unchallenged": TrackSettings(challenge_every=0),
+    "carried_first_full_challenge": TrackSettings(challenge_probe_deg=None),
     "carried_first_two_rounds": TrackSettings(carried_refine_rounds=None),
     "carried_first_shape_unheld": TrackSettings(shape_holds=False),
     "carried_first_full_refinement": TrackSettings(carried_refine_points=None, carried_refine_tolerance=None),
@@ -63,6 +69,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=24, help="way points tracked after the first")
     ap.add_argument("--seed", type=int, default=500)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--start-turn-deg", type=float, default=0.0,
+                    help="start every object turned by this angle about a random axis (a wrong pose taken as verified: what the challenge is for)")
     ap.add_argument("--json", help="write the figures to this file too")
     args = ap.parse_args()
     print(f"machine: {describe()}")
@@ -81,33 +89,42 @@ def main() -> None:
                 frames.append((f, world.oracle.truth(f)))
             f0, truth0 = frames[0]
             by_name = {m: i for i, m in truth0.names.items()}
-            start = [ObjectPose(n, truth0.T_cam_obj[by_name[n]], Verdict(True, 1.0, 0.0, 1, shape=True), method="truth") for n in names]
+            turns = np.random.default_rng(args.seed).normal(size=(len(names), 3))
+            turns *= np.radians(args.start_turn_deg) / np.linalg.norm(turns, axis=1, keepdims=True)
+            turned = [make_transform(axis_angle(w, float(np.linalg.norm(w))) if args.start_turn_deg else np.eye(3), np.zeros(3)) for w in turns]
+            start = [ObjectPose(n, truth0.T_cam_obj[by_name[n]] @ T, Verdict(True, 1.0, 0.0, 1, shape=True), method="truth") for n, T in zip(names, turned)]
             table_z = float(world.workspace.centre[2])
             for label in args.variants:
                 settings = VARIANTS[label]
                 tracker = PoseTracker(init, settings, seed=1)
                 tracker.start(start, f0.K, f0.T_base_cam)
-                times, stages, errs, accepted, stepped = [], [], [], [], []
+                times, stages, errs, accepted, stepped, switched, passed = [], [], [], [], [], 0, []
                 for f, truth in frames[1:]:
                     t0 = time.perf_counter()
                     r = tracker.update(f.rgb, f.depth, f.K, f.T_base_cam, table_z_m=table_z)
                     times.append(time.perf_counter() - t0)
                     stages.append(r.times)
                     accepted.append(np.mean([p.accepted for p in r.poses.values()]))
+                    passed.append([r.poses[n].accepted for n in names])  # columns in the objects' order (r.poses is in the order they were decided)
                     stepped.append(np.mean([p.T_filter is not None for p in r.poses.values()]))
+                    switched += sum(p.T_filter is not None and p.accepted and n not in r.carried for n, p in r.poses.items())
                     errs.append([match_truth(n, p.T_cam_obj, truth.T_cam_obj, truth.names, perception.models[n])[1].add_s_m if p.T_cam_obj is not None else np.inf
-                                 for n, p in r.poses.items()])
+                                 for n, p in ((n, r.poses[n]) for n in names)])
                 errs = np.array(errs)
                 median = float(np.median(times))
                 results[label] = {
                     "update_s_median": round(median, 3), "hz": round(1 / median, 2), "update_s_mean": round(float(np.mean(times)), 3),
                     "stages_s_median": {k: round(float(np.median([t[k] for t in stages])), 3) for k in stages[0]},
                     "filter_stepped": round(float(np.mean(stepped)), 3),
+                    "filter_pose_taken": switched,
+                    "probes": len(tracker.probe_angles),
+                    "probe_deg_max": round(max((a for _, a in tracker.probe_angles), default=0.0), 1),
                     "accepted": round(float(np.mean(accepted)), 3) if settings.verify else None,
                     "add_s_median_mm": round(float(np.median(errs)) * 1000, 2),
                     "add_s_median_mm_per_frame": [round(float(x) * 1000, 2) for x in np.median(errs, axis=1)],
                     "over_2cm": round(float((errs > 0.02).mean()), 3),
                     "over_2cm_per_object": {n: round(float((errs[:, i] > 0.02).mean()), 3) for i, n in enumerate(names)},
+                    "passed_over_2cm": round(float(((errs > 0.02) & np.array(passed)).mean()), 3),  # a wrong pose the gate passed
                 }
                 print(label, json.dumps(results[label]), flush=True)
     if args.json:

@@ -252,6 +252,32 @@ def test_a_step_in_chunks_of_particles_gives_what_one_chunk_gives(renderer, obje
         np.testing.assert_array_equal(x.T_cam_obj, y.T_cam_obj)
 
 
+@pytest.mark.parametrize("use_depth", [False, True], ids=["rgb", "rgbd"])
+def test_a_probe_is_a_step_of_one_particle_started_at_the_pose_and_leaves_the_filter_as_it_was(renderer, objects, use_depth):
+    """PoseRBPF.probe gives exactly the estimate of a filter of one particle started at the pose (no spread) after one
+    update, with the same rotation prior; the probed filter's particles, distributions, weights and score are untouched."""
+    import torch
+
+    model, net, book, depth_book, camera = objects["cracker_box"]
+    T = TRUE["cracker_box"]
+    rgb, depth, (mask,) = _frame(renderer, [(model, T)])
+    settings = FilterSettings(particles=40, use_depth=use_depth, seed=3)
+    f = PoseRBPF(net, book, camera, settings, depth_codebook=depth_book, diameter=model.diameter)
+    f.init_at(T, K, spread_px=3.0, spread_m=0.005)
+    f.step(rgb, depth, K, mask)
+    before = (f.uvz.copy(), f.rotations.clone(), f.weights.copy(), f._copies.copy(), f.last_score)
+    turned = T @ _pose(axis_angle([0.3, 1.0, 0.2], np.radians(25.0)), [0.0, 0.0, 0.0])
+    got = f.probe(turned, rgb, depth, K, mask, rotation_sigma_rad=0.2)
+    np.testing.assert_array_equal(f.uvz, before[0])
+    assert torch.equal(f.rotations, before[1]) and np.array_equal(f.weights, before[2]) and np.array_equal(f._copies, before[3])
+    assert f.last_score == before[4]
+    one = PoseRBPF(net, book, camera, settings, depth_codebook=depth_book, diameter=model.diameter)
+    one.init_at(turned, K, n=1, spread_px=0.0, spread_m=0.0, rotation_sigma_rad=0.2)
+    want = one.step(rgb, depth, K, mask, resample=False)
+    np.testing.assert_allclose(got.T_cam_obj, want.T_cam_obj, atol=1e-9)
+    np.testing.assert_allclose(got.T_cam_obj[:3, 3], turned[:3, 3], atol=1e-9)  # the pose's own translation
+
+
 # -- the initialization loop -------------------------------------------------------------------
 
 
@@ -583,7 +609,7 @@ def test_carried_first_runs_the_filter_only_for_an_object_whose_carried_pose_fai
     from selfpose.estimation.tracking import PoseTracker, TrackSettings
 
     names, camera, frame, init, start = _started_sweep(renderer, perception)
-    tracker = PoseTracker(init, TrackSettings(particles=80), seed=3)
+    tracker = PoseTracker(init, TrackSettings(particles=80, challenge_probe_deg=None), seed=3)  # every challenge steps the filter
     tracker.start(start, K, camera(0.0))
     tracker.tracks["cracker_box"].T_base_obj = _pose(np.eye(3), [0.0, 0.3, 0.0]) @ tracker.tracks["cracker_box"].T_base_obj
     rgb, depth, masks, truth = frame(camera(4.0))
@@ -619,7 +645,7 @@ def test_a_challenging_filter_starts_around_the_carried_pose_in_this_camera_with
     init_at, move = PoseRBPF.init_at, PoseRBPF.move
     monkeypatch.setattr(PoseRBPF, "init_at", lambda self, T, *a, **k: starts.append((T.copy(), k)) or init_at(self, T, *a, **k))
     monkeypatch.setattr(PoseRBPF, "move", lambda self, *a, **k: moves.append(1) or move(self, *a, **k))
-    settings = TrackSettings(particles=60, challenge_every=2)
+    settings = TrackSettings(particles=60, challenge_every=2, challenge_probe_deg=None)  # every challenge steps the filter
     tracker = PoseTracker(init, settings, seed=3)
     tracker.start(start, K, camera(0.0))
     challenged = 0
@@ -639,6 +665,47 @@ def test_a_challenging_filter_starts_around_the_carried_pose_in_this_camera_with
                 np.testing.assert_allclose(T, want, atol=1e-9)
                 assert kwargs["spread_m"] > settings.start_spread_m and kwargs["rotation_sigma_rad"] > tracker.tracks[stepped[0]].filter.grid.step
     assert challenged >= 1
+
+
+def test_a_challenge_steps_the_filter_only_where_its_probe_finds_another_rotation(renderer, objects, perception, monkeypatch):
+    """On a challenge frame each held object is probed first (PoseRBPF.probe at its carried pose, the rotation prior its
+    challenging filter would start with): within ``challenge_probe_deg`` the carried pose stands without a filter step and
+    counts as challenged; the box's probe forced 40° away, its filter steps and competes. (The probes are forced: the
+    test's networks decide nothing here.)"""
+    from selfpose.estimation.rbpf import FilterEstimate
+    from selfpose.estimation.tracking import PoseTracker, TrackSettings
+
+    names, camera, frame, init, start = _started_sweep(renderer, perception)
+    probe, probed = PoseRBPF.probe, []
+
+    def forced(self, T, *args, **kwargs):
+        est = probe(self, T, *args, **kwargs)
+        probed.append((self.diameter, kwargs["rotation_sigma_rad"]))
+        turn = rot_x(np.radians(40.0)) if self.diameter == perception.models["cracker_box"].diameter else np.eye(3)
+        return FilterEstimate(T @ _pose(turn, [0.0, 0.0, 0.0]), est.uvz, est.score, est.spread_px)  # the can's probe agrees
+
+    monkeypatch.setattr(PoseRBPF, "probe", forced)
+    settings = TrackSettings(particles=60, challenge_every=2)
+    tracker = PoseTracker(init, settings, seed=3)
+    tracker.start(start, K, camera(0.0))
+    frames = []
+    for i in range(1, 6):
+        rgb, depth, masks, _ = frame(camera(4.0 * i))
+        init.detector = _stub(perception, masks, depth)
+        due = {n for n, tr in tracker.tracks.items() if tr.unchallenged + 1 >= settings.challenge_every}
+        probed.clear()
+        out = tracker.update(rgb, depth, K, camera(4.0 * i))
+        frames.append((due, {n for n, p in out.poses.items() if p.T_filter is not None}, len(probed)))
+        for n in due & set(out.carried) - {"cracker_box"}:  # the can's probe agreed: no filter step, challenged afresh
+            assert out.poses[n].T_filter is None and tracker.tracks[n].unchallenged == 0
+    challenge_frames = [(due, stepped, k) for due, stepped, k in frames if due]
+    assert challenge_frames
+    for due, stepped, k in challenge_frames:
+        assert k == len(due)  # every due object probed once
+        assert ("cracker_box" in stepped) == ("cracker_box" in due)  # the forced disagreement steps the box's filter
+        assert "tomato_soup_can" not in stepped or "tomato_soup_can" not in due
+    sigma = float(np.hypot(GRID.step, settings.rotation_noise_rad))
+    assert all(abs(s - sigma) < 1e-12 for _, s in probed)  # the prior the challenging filter starts with (_catch_up)
 
 
 def test_carried_poses_are_refined_on_fewer_points_to_a_looser_step_and_fresh_ones_as_the_verifier_does(renderer, objects, perception, monkeypatch):

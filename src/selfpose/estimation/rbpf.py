@@ -179,12 +179,38 @@ class PoseRBPF:
         uv = np.array([u, v])[None] + self.rng.normal(0.0, spread_px, (n, 2))
         z = np.maximum(t[2] + self.rng.normal(0.0, spread_m, n), 0.05)
         self._reset(np.column_stack([uv, z]))
-        R_roi = roi_rotation(K, u, v, np.asarray(T_cam_obj)[:3, :3])
-        sigma = rotation_sigma_rad or self.grid.step
-        angle = rotation_angle(self.grid.all_rotations, R_roi[None])
-        dist = torch.from_numpy(np.exp(-0.5 * (angle / sigma) ** 2).astype(np.float32))
-        self.rotations = (dist / dist.sum()).expand(n, -1).clone()
+        self.rotations = self._rotation_prior(K, u, v, T_cam_obj, rotation_sigma_rad).expand(n, -1).clone()
         self._copies = np.zeros(n, dtype=np.int64)  # one distribution for all
+
+    def _rotation_prior(self, K: np.ndarray, u: float, v: float, T_cam_obj: np.ndarray, sigma_rad: float | None) -> torch.Tensor:
+        """A distribution (grid.size,) over the grid: a Gaussian in angle (σ = one grid step unless given) around the
+        RoI rotation of ``T_cam_obj`` seen at pixel (u, v)."""
+        R_roi = roi_rotation(K, u, v, np.asarray(T_cam_obj)[:3, :3])
+        angle = rotation_angle(self.grid.all_rotations, R_roi[None])
+        dist = torch.from_numpy(np.exp(-0.5 * (angle / (sigma_rad or self.grid.step)) ** 2).astype(np.float32))
+        return dist / dist.sum()
+
+    def probe(self, T_cam_obj: np.ndarray, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None,
+              rotation_sigma_rad: float | None = None) -> FilterEstimate:
+        """What a filter started at ``T_cam_obj`` (4, 4) would say of its rotation on this image; this filter is left as it was.
+
+        One particle at the pose's centre pixel and depth, its rotation distribution the Gaussian around the
+        pose that :meth:`init_at` gives (σ ``rotation_sigma_rad``), one update on the image: one RoI encoded
+        instead of a step's ``particles``, the same likelihood (and depth factor, RGB-D). The estimate's rotation
+        is the mode of that particle's posterior, refined locally as :meth:`estimate` does.
+        """
+        K = np.asarray(K, dtype=np.float64)
+        t = np.asarray(T_cam_obj, dtype=np.float64)[:3, 3]
+        u, v = (K @ t)[:2] / t[2]
+        state = (self.uvz, self.rotations, self.weights, self._copies, self.last_score)
+        try:
+            self.uvz = np.array([[u, v, max(float(t[2]), 0.05)]])
+            self.rotations = self._rotation_prior(K, u, v, T_cam_obj, rotation_sigma_rad)[None].clone()
+            self.weights, self._copies = np.ones(1), None
+            self._update(rgb, depth, K, mask)
+            return self.estimate(K)
+        finally:
+            self.uvz, self.rotations, self.weights, self._copies, self.last_score = state
 
     def move(self, T_new_old: np.ndarray, K: np.ndarray, translation_noise_m: float, rotation_noise_rad: float) -> None:
         """Motion update for a camera that moved by ``T_new_old`` (4, 4) (old camera frame → new one, from forward kinematics).

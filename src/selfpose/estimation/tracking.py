@@ -75,6 +75,7 @@ from selfpose.estimation.initialization import ObjectPose, PoseInitializer
 from selfpose.estimation.rbpf import PoseRBPF, with_depth
 from selfpose.estimation.refine import RefineSettings
 from selfpose.geometry import invert
+from selfpose.objects.symmetry import symmetric_angle
 
 TRACK_STAGES = ("motion", "segmentation", "filter", "verification", "reinitialization")
 
@@ -105,6 +106,10 @@ class TrackSettings:
     carried_refine_points: int | None = 1000  # the most depth points a carried pose is refined on (None: the verifier's 3000)
     carried_refine_tolerance: float | None = 1e-5  # the step (rad + m) that ends a carried pose's refinement (None: the verifier's 1e-6)
     shape_holds: bool = True  # carried_first: a pose the shape check alone passed (colour failed) holds its object: kept without the filter as a verified one is, and not a failure toward re-initialization
+    # carried_first: a challenge first probes (PoseRBPF.probe: one particle at the carried pose, the challenging filter's rotation
+    # prior, one RoI encoded); where the probe's rotation lies within this angle of the carried one the carried pose stands and
+    # the filter does not step (None: every challenge steps the filter)
+    challenge_probe_deg: float | None = 15.0
 
 
 @dataclass
@@ -159,6 +164,7 @@ class PoseTracker:
         # ΣR is the rotation noise between frames: no extra blur at resampling (that one is for steps on one image)
         self._filter_settings = replace(initializer.settings.filter, particles=settings.particles, rotation_blur_passes=0)  # the initializer's encoder precision
         self._starts = 0
+        self.probe_angles: list[tuple[str, float]] = []  # every challenge's probe: (object, degrees from the carried rotation)
 
     def start(self, poses: Sequence[ObjectPose], K: np.ndarray, T_base_cam: np.ndarray) -> None:
         """Begin tracking from initialized ``poses`` seen by a camera at ``T_base_cam`` (4, 4) with intrinsics ``K``.
@@ -274,8 +280,10 @@ class PoseTracker:
         t0 = time.perf_counter()
         if carried:
             init.verifier.verify(list(carried), carried, rgb, depth, K, masks, support, rounds=s.carried_refine_rounds, refine=self._carried_refine())
-        challenge = s.challenge_every
-        kept = {n: c for n, c in carried.items() if self._holds(c.verdict) and not (challenge and self.tracks[n].unchallenged + 1 >= challenge)}
+        held = [n for n, c in carried.items() if self._holds(c.verdict)]
+        due = [n for n in held if s.challenge_every and self.tracks[n].unchallenged + 1 >= s.challenge_every]
+        probed = [n for n in due if self._probe_agrees(self.tracks[n], carried[n], rgb, depth, K, masks[n][1])]
+        kept = {n: carried[n] for n in held if n not in due or n in probed}
         out.times["verification"] = time.perf_counter() - t0
 
         rest = [n for n in names if n not in kept]
@@ -307,13 +315,26 @@ class PoseTracker:
             tr = self.tracks[n]
             tr.restart, tr.T_base_particles = results[n].T_cam_obj.copy(), T_base_cam.copy()
         for n, tr in self.tracks.items():
-            tr.unchallenged = tr.unchallenged + 1 if n in kept else 0
+            tr.unchallenged = tr.unchallenged + 1 if n in kept and n not in probed else 0
         for n in rest:
             r, tr = results[n], self.tracks[n]
             if n not in out.carried and s.follow_refinement and r.accepted and r.T_filter is not None:
                 tr.filter.translate(r.T_cam_obj[:3, 3] - r.T_filter[:3, 3], K)
         out.times["verification"] += time.perf_counter() - t0
         return self._finish(out, results, rgb, depth, K, T_base_cam, hints, support)
+
+    def _probe_agrees(self, tr: Track, pose: ObjectPose, rgb, depth, K, mask) -> bool:
+        """Whether a challenge's probe confirms the carried ``pose``: the rotation a filter restarted there (with the
+        spread :meth:`_catch_up` gives it) would find in its first step lies within ``challenge_probe_deg`` of it, up to
+        the shape's symmetry (a can's spin about its axis is no disagreement)."""
+        limit = self.settings.challenge_probe_deg
+        if limit is None or tr.filter is None:
+            return False
+        sigma = float(np.hypot(tr.filter.grid.step, self.settings.rotation_noise_rad))
+        est = tr.filter.probe(pose.T_cam_obj, rgb, depth, K, mask, rotation_sigma_rad=sigma)
+        angle = symmetric_angle(est.T_cam_obj[:3, :3], pose.T_cam_obj[:3, :3], self.initializer.perception.models[tr.name])
+        self.probe_angles.append((tr.name, float(np.degrees(angle))))
+        return self.probe_angles[-1][1] <= limit
 
     def _carried_refine(self) -> RefineSettings:
         """The refinement of the carried poses: the verifier's, with ``carried_refine_points`` and ``carried_refine_tolerance`` where set."""

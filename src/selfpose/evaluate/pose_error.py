@@ -4,22 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from selfpose.objects.model import ObjectModel, Symmetry
-from selfpose.objects.symmetry import symmetry_rotations
-from selfpose.rotations import rotation_angle
+from selfpose.objects.model import ObjectModel
+from selfpose.objects.symmetry import symmetric_angle
 
 
 def rotation_error(R_est: np.ndarray, R_gt: np.ndarray, model: ObjectModel) -> float:
-    """Symmetry-aware rotation error (rad) of ``R_cam_obj`` estimates.
+    """Symmetry-aware rotation error (rad) of ``R_cam_obj`` estimates (:func:`selfpose.objects.symmetry.symmetric_angle`).
 
     ``NONE``: the geodesic angle. ``AXIAL``: the angle between the images of the
     symmetry axis (rotation about it is free). ``DISCRETE``: the smallest geodesic
     angle over the object's symmetry rotations S, min_S ∠(R_est, R_gt·S).
     """
-    if model.symmetry is Symmetry.AXIAL:
-        a, b = np.asarray(R_est)[:, 2], np.asarray(R_gt)[:, 2]
-        return float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
-    return float(rotation_angle(R_est, np.asarray(R_gt) @ symmetry_rotations(model)).min())
+    return symmetric_angle(R_est, R_gt, model)
 
 
 def add(R_est, t_est, R_gt, t_gt, points: np.ndarray) -> float:

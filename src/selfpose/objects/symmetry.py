@@ -15,6 +15,7 @@ from itertools import permutations, product
 import numpy as np
 
 from selfpose.objects.model import ObjectModel, Symmetry
+from selfpose.rotations import rotation_angle
 
 
 def axis_rotations() -> np.ndarray:
@@ -62,3 +63,16 @@ def symmetry_rotations(model: ObjectModel, tolerance: float = 0.01) -> np.ndarra
     if key not in _GROUPS:
         _GROUPS[key] = _shape_group(model, tolerance)
     return _GROUPS[key]
+
+
+def symmetric_angle(R_a: np.ndarray, R_b: np.ndarray, model: ObjectModel) -> float:
+    """The angle (rad) between two rotations ``R_cam_obj`` (3, 3) of ``model`` that its shape's symmetry cannot tell apart.
+
+    ``NONE``: the geodesic angle. ``AXIAL``: the angle between the images of the
+    symmetry axis (rotation about it is free). ``DISCRETE``: the smallest geodesic
+    angle over the object's symmetry rotations S, min_S ∠(R_a, R_b·S).
+    """
+    if model.symmetry is Symmetry.AXIAL:
+        a, b = np.asarray(R_a)[:, 2], np.asarray(R_b)[:, 2]
+        return float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
+    return float(rotation_angle(R_a, np.asarray(R_b) @ symmetry_rotations(model)).min())
