@@ -41,9 +41,12 @@ at a third of the cost (benchmarks/bench_tracking.py). Per frame it runs:
 - every carried pose rendered together (depth and mask alone), refined (one round on
   up to 1,000 depth points to a step of 1e-5: it was refined on an earlier frame),
   rendered again in colour and gated;
+- for each object whose carried pose passed ``challenge_every`` frames in a row, a
+  challenge: first a probe (:meth:`PoseRBPF.probe`: one particle at the carried pose, one
+  RoI encoded); where its rotation lies within ``challenge_probe_deg`` of the carried one
+  (up to the shape's symmetry) the carried pose stands, otherwise its filter steps below;
 - for each object whose carried pose did not pass (the gate and the shape check, or
-  the shape check alone: ``shape_holds``), or passed ``challenge_every`` frames in a
-  row: its motion update (caught up from the frame its particles were last set in),
+  the shape check alone: ``shape_holds``), or whose probe disagreed: its motion update (caught up from the frame its particles were last set in),
   its filter step, its pose refined and gated beside the poses kept, and the rule
   between it and the carried pose;
 - re-initialization of the lost objects: those whose pose failed ``lost_after``
@@ -99,7 +102,7 @@ class TrackSettings:
     carry_verified: bool = True  # the last verified pose, moved by forward kinematics, competes with the filter's every frame
     switch_margin_m: float = 0.001  # the filter's passed pose replaces a passed carried one only with a depth error lower by this
     carried_first: bool = True  # the carried poses are checked first; only objects whose carried pose fails run the filter (see the module docstring)
-    challenge_every: int = 4  # carried_first: a passing carried pose is still challenged by the filter every this many frames (0: never)
+    challenge_every: int = 4  # carried_first: a passing carried pose is still challenged every this many frames in a row (0: never)
     carried_refine_rounds: int | None = 1  # carried_first: refinement rounds of the carried poses, refined on an earlier frame (None: the verifier's 2)
     # carried_first: a carried pose was refined on an earlier frame, so one round on fewer depth points, to a looser step, keeps it
     # (benchmarks/bench_tracking.py, three runs: 3000 points to 1e-6 → 1000 to 1e-5, the median update 0.127 → 0.112 s, ADD-S 0.25 → 0.26 mm)
@@ -256,9 +259,10 @@ class PoseTracker:
         particles would start again around that pose anyway (the rule keeps a passed
         carried pose unless the filter's explains the depth clearly better, which on the
         benchmark's sweep never happened), except every ``challenge_every``-th frame in a
-        row, when its filter competes all the same (a wrong pose that passes the gate
-        would otherwise stay for good). For the others (no carried pose, or it failed,
-        or challenged): the motion update of their particles, the filter step, the
+        row, when it is challenged (a wrong pose that passes the gate would otherwise stay
+        for good): a probe of one particle at the carried pose (:meth:`_probe_agrees`), and
+        where the probe finds another rotation the filter competes all the same. For the
+        others (no carried pose, or it failed, or the probe disagreed): the motion update of their particles, the filter step, the
         filter's pose refined and gated beside the poses kept, and :func:`better_candidate`
         between it and the carried one. Then re-initialization of the lost objects.
         """
