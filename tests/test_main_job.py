@@ -102,6 +102,55 @@ def test_the_last_fine_tuning_trains_the_ablations_network_beside_its_own_when_t
     assert fine_tunings == [("quick-r1", True, []), ("quick-r2", True, [ablation]), ("quick-r2-per-frame", False, [])]
 
 
+_SYNTHETIC = MainJob._synthetic
+
+
+def test_the_synthetic_trainings_pool_makes_the_held_out_scenes_when_their_stage_follows(tmp_path, monkeypatch):
+    import selfpose.train.perception as perception
+
+    pools: list[list] = []
+    monkeypatch.setattr(perception, "train_perception", lambda profile, catalog, beside=(), **kw: pools.append(list(beside)))
+    monkeypatch.setattr(SimulatedRun, "heldout_job", lambda self: "held-out job")
+    calls: list[str] = []
+    _recording(monkeypatch, calls)
+    monkeypatch.setattr(MainJob, "_synthetic", _SYNTHETIC)  # the real one, on the recorded pools
+
+    job = _job(tmp_path / "run", RunSettings(rounds=1))
+    job.run(only=lambda n: n in ("catalog", "synthetic", "heldout"))
+    assert pools == [["held-out job"]] and calls == ["catalog", "heldout"]  # the held-out stage still runs (and finds the scenes made)
+
+    pools.clear()
+    job.state.stages.pop("synthetic")  # the networks again, the held-out stage done: nothing beside them
+    job.run(only=lambda n: n in ("catalog", "synthetic", "heldout"))
+    assert pools == [[]]
+    pools.clear()
+    _job(tmp_path / "other", RunSettings(rounds=1)).run(only=lambda n: n in ("catalog", "synthetic"))  # no held-out stage planned
+    assert pools == [[]]
+
+
+def test_the_held_out_job_makes_the_held_out_scenes_of_the_held_out_stage(tmp_path, renderer, cache):
+    """The pool's held-out job writes, scene for scene, the set the held-out stage writes, and counts its scenes as steps."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from collect_doubles import small_world_config
+
+    from selfpose.evaluate.heldout import DONE_MARK, HeldoutSettings, make_heldout
+    from selfpose.evaluate.job import heldout_work
+    from selfpose.objects.catalog import Catalog
+
+    names, settings = ["foam_brick", "cracker_box"], HeldoutSettings(scenes=2, objects_per_scene=2, views_per_scene=1)
+    steps: list[int] = []
+    job_root = heldout_work(tmp_path / "job", names, settings, small_world_config(), cache, renderer=renderer, progress=False, on_step=steps.append)
+    stage_root = make_heldout(tmp_path / "stage", names, Catalog(cache), settings, cache_dir=cache, renderer=renderer, world_config=small_world_config())
+    assert steps == [1, 2] and (job_root / DONE_MARK).is_file()
+    written = sorted(p.relative_to(stage_root) for p in stage_root.rglob("*") if p.is_file())
+    assert written == sorted(p.relative_to(job_root) for p in job_root.rglob("*") if p.is_file())
+    for rel in written:
+        assert (job_root / rel).read_bytes() == (stage_root / rel).read_bytes(), rel
+
+
 # -- the experiments on a tiny run -------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

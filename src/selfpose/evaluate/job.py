@@ -17,12 +17,14 @@ import platform
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 
 from selfpose.cache import atomic_write_bytes
 from selfpose.cli.cell import SimulatedCell
 from selfpose.evaluate.results import Plot, Section, Series, Table, write_section
 from selfpose.pipeline.job import Cell, MainJob, ParallelCells, Step
+from selfpose.train.side_by_side import TrainJob
 from selfpose.world.config import WorldConfig
 
 EXPERIMENTS = ("table1", "gap", "poses", "grasping", "example", "gallery", "labels")
@@ -34,6 +36,22 @@ TRUTH_PIECES = "truth_scenes"  # parallel collection: per scene index, the truth
 def _truth_line(world, frame) -> str:
     truth = world.oracle.truth(frame)
     return json.dumps({n: truth.T_cam_obj[i].tolist() for i, n in truth.names.items()}) + "\n"
+
+
+def heldout_work(root: Path, objects: list[str], settings, world_config: WorldConfig, cache_dir, *, renderer, progress: bool, on_step) -> Path:
+    """:func:`~selfpose.evaluate.heldout.make_heldout` as a :class:`~selfpose.train.side_by_side.TrainJob`'s work: its
+    steps are the scenes made (told to ``on_step`` where it runs in a worker)."""
+    from selfpose.evaluate.heldout import make_heldout
+    from selfpose.objects.catalog import Catalog
+
+    made = [0]
+
+    def scene_done(_: str) -> None:
+        made[0] += 1
+        if on_step is not None:
+            on_step(made[0])
+
+    return make_heldout(root, objects, Catalog(cache_dir), settings, cache_dir=cache_dir, renderer=renderer, progress=scene_done, world_config=world_config)
 
 
 @dataclass(frozen=True)
@@ -141,6 +159,17 @@ class SimulatedRun:
 
         make_heldout(self.job.heldout_root, list(self.job.profile.objects), self.job.catalog, self.job.settings.heldout, cache_dir=self.job.cache_dir,
                      progress=lambda m: self.job.say(f"    {m}"), world_config=self.world_config(0))
+
+    def heldout_job(self) -> TrainJob | None:
+        """The held-out scenes as a job for the synthetic networks' pool: the same scenes (same seeds and world), made in
+        a worker after the trainings; None once they are made."""
+        from selfpose.evaluate.heldout import DONE_MARK
+
+        if (self.job.heldout_root / DONE_MARK).is_file():
+            return None
+        s = self.job.settings.heldout
+        return TrainJob(f"held-out scenes ({s.scenes})", s.scenes, partial(heldout_work, self.job.heldout_root, list(self.job.profile.objects),
+                                                                           s, self.world_config(0), self.job.cache_dir))
 
     def evaluate_round(self, r: int) -> None:
         from selfpose.evaluate.heldout import score_segmentation

@@ -41,6 +41,7 @@ from selfpose.collect.loop import FrameHook
 from selfpose.evaluate.heldout import HeldoutSettings
 from selfpose.interfaces import Camera, Robot, Workspace
 from selfpose.train.profiles import Profile
+from selfpose.train.side_by_side import TrainJob
 
 RUN_FILE = "run.json"
 BASE_STAGES = ("catalog", "synthetic", "heldout")
@@ -135,6 +136,9 @@ class Harness(Protocol):
 
     def heldout(self) -> None:
         """Make the held-out scenes."""
+
+    def heldout_job(self) -> TrainJob | None:
+        """The held-out scenes as a job for the synthetic networks' training pool (None: made in their own stage only)."""
 
     def evaluate_round(self, r: int) -> None:
         """Score round ``r``'s networks (and the synthetic ones, once)."""
@@ -303,7 +307,11 @@ class MainJob:
     def _synthetic(self) -> None:
         from selfpose.train.perception import train_perception
 
-        train_perception(self.profile, self.catalog, cache_dir=self.cache_dir, progress=self.progress, workers=self.train_workers)
+        # the held-out scenes (one core's work in the world) are made in the same pool after the trainings, on the core
+        # the last auto-encoder leaves idle (docs/scale.md); their own stage then finds them made
+        job = self.harness.heldout_job() if "heldout" in self._planned and not self.state.done("heldout") else None
+        train_perception(self.profile, self.catalog, cache_dir=self.cache_dir, progress=self.progress, workers=self.train_workers,
+                         beside=[job] if job is not None else [])
 
     def _collect(self, r: int) -> None:
         from selfpose.collect.loop import CollectSettings, Curriculum

@@ -12,6 +12,7 @@ checkpoint files and loads them with :func:`selfpose.perception.models.load_mode
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, replace
 from functools import partial
 from pathlib import Path
@@ -45,11 +46,14 @@ def autoencoder_checkpoint(profile: Profile, model: ObjectModel, cache_dir=None)
     return network_dir(cache_dir, f"autoencoder-{model.name}", meta) / "autoencoder.pt"
 
 
-def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = True, renderer=None, workers: int | None = 1) -> PerceptionModels:
+def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, progress: bool = True, renderer=None, workers: int | None = 1,
+                     beside: Sequence[TrainJob] = ()) -> PerceptionModels:
     """Train whatever of the profile's perception is not cached yet, then load it all.
 
     ``workers`` > 1 (None: one per core) trains the segmentation network and the auto-encoders side by side
     (:mod:`selfpose.train.side_by_side`), each auto-encoder's codebook built in its worker; 1: one after another here.
+    ``beside``: other jobs for the same pool, started after every training (the main job's held-out scenes take
+    the core the last auto-encoder leaves idle).
     """
     from selfpose.render.renderer import Renderer
 
@@ -57,7 +61,7 @@ def train_perception(profile: Profile, catalog: Catalog, *, cache_dir=None, prog
     own = renderer is None
     renderer = renderer or Renderer()
     try:
-        train_side_by_side(perception_jobs(profile, models, cache_dir), workers=workers, progress=progress, renderer=renderer, title="train perception")
+        train_side_by_side([*perception_jobs(profile, models, cache_dir), *beside], workers=workers, progress=progress, renderer=renderer, title="train perception")
         perception = load_perception(profile, catalog, cache_dir=cache_dir, progress=progress, renderer=renderer)
         entry = register_synthetic(profile, catalog, cache_dir)
         if profile.rotation_head:  # PoseCNN's baseline head reads the segmentation network's features; it changes none of them
