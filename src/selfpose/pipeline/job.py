@@ -7,7 +7,10 @@ stopped in, whose own work is cached or resumable too):
 1. ``catalog``: the object models;
 2. ``synthetic``: segmentation, auto-encoders and codebooks trained on synthetic
    images only, registered as ``<profile>-synthetic``;
-3. ``heldout``: the held-out scenes (the evaluation's; never trained on);
+3. ``heldout``: the held-out scenes (the evaluation's; never trained on). Where this
+   stage follows, ``synthetic`` hands them to its training pool as the last job
+   (:meth:`Harness.heldout_job`), on the core its last auto-encoder leaves idle, and
+   this stage finds them made;
 4. per round ``r``: ``collect-r`` (the robot labels scenes with the newest
    networks), ``finetune-r`` (from the synthetic weights on every round's data
    so far, registered as ``<profile>-r<r>``), ``evaluate-r`` (the evaluation's
