@@ -334,11 +334,14 @@ class PoseTracker:
         limit = self.settings.challenge_probe_deg
         if limit is None or tr.filter is None:
             return False
-        sigma = float(np.hypot(tr.filter.grid.step, self.settings.rotation_noise_rad))
-        est = tr.filter.probe(pose.T_cam_obj, rgb, depth, K, mask, rotation_sigma_rad=sigma)
-        angle = symmetric_angle(est.T_cam_obj[:3, :3], pose.T_cam_obj[:3, :3], self.initializer.perception.models[tr.name])
-        self.probe_angles.append((tr.name, float(np.degrees(angle))))
-        return self.probe_angles[-1][1] <= limit
+        est = tr.filter.probe(pose.T_cam_obj, rgb, depth, K, mask, rotation_sigma_rad=self._restart_sigma(tr.filter))
+        degrees = float(np.degrees(symmetric_angle(est.T_cam_obj[:3, :3], pose.T_cam_obj[:3, :3], self.initializer.perception.models[tr.name])))
+        self.probe_angles.append((tr.name, degrees))
+        return degrees <= limit
+
+    def _restart_sigma(self, filt: PoseRBPF) -> float:
+        """The rotation spread (rad) of a filter restarted at a carried pose: one grid step and one motion update's ΣR together."""
+        return float(np.hypot(filt.grid.step, self.settings.rotation_noise_rad))
 
     def _carried_refine(self) -> RefineSettings:
         """The refinement of the carried poses: the verifier's, with ``carried_refine_points`` and ``carried_refine_tolerance`` where set."""
@@ -369,7 +372,7 @@ class PoseTracker:
             px_per_m = float(K[0, 0]) / max(float(T[2, 3]), 0.05)
             tr.filter.init_at(T, K, spread_px=float(np.hypot(s.start_spread_px, s.translation_noise_m * px_per_m)),
                               spread_m=float(np.hypot(s.start_spread_m, s.translation_noise_m)),
-                              rotation_sigma_rad=float(np.hypot(tr.filter.grid.step, s.rotation_noise_rad)))
+                              rotation_sigma_rad=self._restart_sigma(tr.filter))
             tr.restart = None
         elif tr.filter is not None and tr.T_base_particles is not None:
             tr.filter.move(invert(T_base_cam) @ tr.T_base_particles, K, s.translation_noise_m, s.rotation_noise_rad)
