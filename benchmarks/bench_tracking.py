@@ -23,7 +23,10 @@ random axis instead, a wrong pose taken as verified (what the challenge is for).
   steps for it every frame, and it counts as a failure toward re-initialization), as before ``shape_holds``;
 - ``fk_only``: forward kinematics alone (no image), the drift floor.
 
-Per variant: median seconds per update and its rate, the median time per stage, how
+Before the variants a throwaway tracker of the first one tracks the first ``--warmup-frames``
+frames (default 8), so that no variant is charged what a process pays once and collection
+pays over its first few of hundreds of frames. Per variant: median seconds per update and its
+rate, the mean, the seconds of every update, the median and mean time per stage, how
 often each object's filter stepped, the share of object-frames that passed, and ADD-S
 against the truth (median, per frame, share over 2 cm, share over 2 cm that the gate passed).
 """
@@ -71,11 +74,12 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--start-turn-deg", type=float, default=0.0,
                     help="start every object turned by this angle about a random axis (a wrong pose taken as verified: what the challenge is for)")
+    ap.add_argument("--warmup-frames", type=int, default=8, help="frames a throwaway tracker of the first variant tracks before any is timed (0: none)")
     ap.add_argument("--json", help="write the figures to this file too")
     args = ap.parse_args()
     print(f"machine: {describe()}")
     catalog = Catalog()
-    results: dict = {"frames": args.frames}
+    results: dict = {"frames": args.frames, "warmup_frames": args.warmup_frames}
     with Renderer() as renderer:
         perception = load_perception(get_profile("quick"), catalog, renderer=renderer)
         names = list(perception.classes)
@@ -94,6 +98,14 @@ def main() -> None:
             turned = [make_transform(axis_angle(w, float(np.linalg.norm(w))) if args.start_turn_deg else np.eye(3), np.zeros(3)) for w in turns]
             start = [ObjectPose(n, truth0.T_cam_obj[by_name[n]] @ T, Verdict(True, 1.0, 0.0, 1, shape=True), method="truth") for n, T in zip(names, turned)]
             table_z = float(world.workspace.centre[2])
+            # a throwaway tracker first: what a process pays once (the networks' first calls at each input size, the
+            # meshes' upload, the SDFs' loading), collection pays over its first frames of hundreds; here the first
+            # variant's first frame took 1.4 s with it (segmentation 1.27 s) and its first challenge 0.39 s
+            if args.warmup_frames:
+                warm = PoseTracker(init, VARIANTS[args.variants[0]], seed=2)
+                warm.start(start, f0.K, f0.T_base_cam)
+                for f, _ in frames[1 : args.warmup_frames + 1]:
+                    warm.update(f.rgb, f.depth, f.K, f.T_base_cam, table_z_m=table_z)
             for label in args.variants:
                 settings = VARIANTS[label]
                 tracker = PoseTracker(init, settings, seed=1)
@@ -115,6 +127,8 @@ def main() -> None:
                 results[label] = {
                     "update_s_median": round(median, 3), "hz": round(1 / median, 2), "update_s_mean": round(float(np.mean(times)), 3),
                     "stages_s_median": {k: round(float(np.median([t[k] for t in stages])), 3) for k in stages[0]},
+                    "stages_s_mean": {k: round(float(np.mean([t[k] for t in stages])), 3) for k in stages[0]},
+                    "update_s_per_frame": [round(t, 3) for t in times],
                     "filter_stepped": round(float(np.mean(stepped)), 3),
                     "filter_pose_taken": switched,
                     "probes": len(tracker.probe_angles),
