@@ -99,6 +99,21 @@ def test_a_worker_ends_when_the_process_that_started_it_is_killed(tmp_path):
     assert ended, "the worker outlived its parent by 10 s"
 
 
+def test_a_worker_whose_parent_died_while_it_started_ends_at_once():
+    """A worker told a parent that is no longer its parent (it died while the worker started) does not wait on, adopted, for good."""
+    import subprocess
+    import sys
+    import time
+
+    code = "import os, time\nfrom selfpose.train.side_by_side import exit_with_parent\nexit_with_parent(os.getppid() + 1)\ntime.sleep(60)\n"
+    t0 = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], timeout=50)
+    assert done.returncode == 1 and time.monotonic() - t0 < 30
+    alive = subprocess.run([sys.executable, "-c", code.replace("os.getppid() + 1", "os.getppid()").replace("time.sleep(60)", "time.sleep(0.5)")],
+                           timeout=50)
+    assert alive.returncode == 0  # its own parent alive: it goes on
+
+
 def _fails(*, renderer, progress, on_step):
     on_step(1)
     raise ValueError("this job cannot train")

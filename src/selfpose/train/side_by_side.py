@@ -76,7 +76,7 @@ def train_side_by_side(jobs: Sequence[TrainJob], *, workers: int | None = None, 
     threads = max(1, (os.cpu_count() or 1) // workers)
     done = [0] * len(jobs)
     bar = tqdm(total=sum(j.steps for j in jobs), desc=f"{title} ({len(jobs)} jobs, {workers} processes)", unit="step", disable=not progress)
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start_worker, initargs=(threads, steps))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start_worker, initargs=(threads, steps, os.getpid()))
     try:
         futures = [pool.submit(_run_job, i, job) for i, job in enumerate(jobs)]
         pending, shown = set(futures), ""
@@ -114,25 +114,32 @@ def _drain(steps, done: list[int], bar) -> None:
 _worker: dict[str, Any] = {}  # a worker process's own state (its renderer, the step queue), set by the pool's initializer
 
 
-def _start_worker(threads: int, steps) -> None:
+def _start_worker(threads: int, steps, parent: int | None = None) -> None:
     import torch
 
+    exit_with_parent(parent)
     torch.set_num_threads(threads)
     _worker["steps"] = steps
-    exit_with_parent()
 
 
-def exit_with_parent(poll_s: float = 1.0) -> None:
+def exit_with_parent(parent: int | None = None, poll_s: float = 1.0) -> None:
     """End this worker process once the process that started it is gone (killed, say), instead of training on unseen.
 
     A pool's worker notices its parent's death only between jobs, and a job may be a
     quarter of an hour of training. Checkpoints are written atomically, so ending
-    mid-step leaves the last one whole; the run resumes from it.
+    mid-step leaves the last one whole; the run resumes from it. ``parent``: the pid of
+    the process that started this one, as that process gave it; where it is no longer
+    this one's parent (it died while this one started) this one ends at once, where
+    without it the parent would be taken to be whatever adopted this one, and it would
+    wait on, idle, for good.
     """
     import threading
     import time
 
-    parent = os.getppid()
+    if parent is None:
+        parent = os.getppid()
+    elif os.getppid() != parent:
+        os._exit(1)
 
     def watch() -> None:
         while os.getppid() == parent:
