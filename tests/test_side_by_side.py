@@ -71,7 +71,7 @@ def test_a_worker_ends_when_the_process_that_started_it_is_killed(tmp_path):
         "from selfpose.train.side_by_side import _start_worker\n"
         "if __name__ == '__main__':\n"
         "    ctx = multiprocessing.get_context('spawn')\n"
-        "    pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_start_worker, initargs=(1, ctx.Queue()))\n"
+        "    pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_start_worker, initargs=(1, ctx.Queue(), os.getpid()))\n"
         "    print(pool.submit(os.getpid).result(), flush=True)\n"
         "    pool.submit(time.sleep, 120)  # the worker is busy, as in a long training job\n"
         "    time.sleep(1)\n"

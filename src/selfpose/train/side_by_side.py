@@ -114,7 +114,7 @@ def _drain(steps, done: list[int], bar) -> None:
 _worker: dict[str, Any] = {}  # a worker process's own state (its renderer, the step queue), set by the pool's initializer
 
 
-def _start_worker(threads: int, steps, parent: int | None = None) -> None:
+def _start_worker(threads: int, steps, parent: int) -> None:
     import torch
 
     exit_with_parent(parent)
@@ -122,23 +122,20 @@ def _start_worker(threads: int, steps, parent: int | None = None) -> None:
     _worker["steps"] = steps
 
 
-def exit_with_parent(parent: int | None = None, poll_s: float = 1.0) -> None:
+def exit_with_parent(parent: int, poll_s: float = 1.0) -> None:
     """End this worker process once the process that started it is gone (killed, say), instead of training on unseen.
 
     A pool's worker notices its parent's death only between jobs, and a job may be a
     quarter of an hour of training. Checkpoints are written atomically, so ending
     mid-step leaves the last one whole; the run resumes from it. ``parent``: the pid of
-    the process that started this one, as that process gave it; where it is no longer
-    this one's parent (it died while this one started) this one ends at once, where
-    without it the parent would be taken to be whatever adopted this one, and it would
-    wait on, idle, for good.
+    the process that started this one, as that process gave it (this one's own
+    ``os.getppid()`` would be whatever adopted it, had the parent died while it started);
+    where it is no longer this one's parent, this one ends at once.
     """
     import threading
     import time
 
-    if parent is None:
-        parent = os.getppid()
-    elif os.getppid() != parent:
+    if os.getppid() != parent:
         os._exit(1)
 
     def watch() -> None:
