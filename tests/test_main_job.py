@@ -60,6 +60,18 @@ def test_a_run_interrupted_after_collection_resumes_with_finetuning(tmp_path, mo
         _job(tmp_path / "run", RunSettings(rounds=3))
 
 
+def test_the_run_summary_names_the_machine_its_networks_and_times_come_from(tmp_path):
+    import torch
+
+    from selfpose.machine import cpu_model
+
+    job = _job(tmp_path / "run", RunSettings())
+    job.state.finish("catalog", 2.0)
+    text = job.harness.summary_section().text[0]
+    assert cpu_model() in text and f"on {torch.backends.cpu.get_cpu_capability()}" in text
+    assert "bfloat16" in text  # native or not: the precision the networks trained in
+
+
 def test_loop_and_experiment_run_only_what_they_need(tmp_path, monkeypatch):
     calls: list[str] = []
     _recording(monkeypatch, calls)

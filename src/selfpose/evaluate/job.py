@@ -12,8 +12,6 @@ Table II, the figures, the labels against the truth) and the report.
 from __future__ import annotations
 
 import json
-import os
-import platform
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
@@ -23,6 +21,7 @@ from pathlib import Path
 from selfpose.cache import atomic_write_bytes
 from selfpose.cli.cell import SimulatedCell
 from selfpose.evaluate.results import Plot, Section, Series, Table, write_section
+from selfpose.machine import describe
 from selfpose.pipeline.job import Cell, MainJob, ParallelCells, Step
 from selfpose.train.side_by_side import TrainJob
 from selfpose.world.config import WorldConfig
@@ -331,7 +330,7 @@ class SimulatedRun:
 
     def summary_section(self) -> Section:
         stages = self.job.state.stages
-        machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+        machine = describe()  # the networks trained here and the times depend on the CPU and the ISA torch runs
         return Section(
             name="summary", title="The run", order=0,
             text=[f"Profile {self.job.profile.name}: objects {', '.join(self.job.profile.objects)}. Machine: {machine}. "
