@@ -10,7 +10,7 @@ import pytest
 
 from selfpose.evaluate.job import SimulatedRun
 from selfpose.evaluate.results import read_sections
-from selfpose.pipeline.job import MainJob, RunSettings
+from selfpose.pipeline.job import ABLATION_EXPERIMENT, MainJob, RunSettings
 
 JOB_STAGES = {"_catalog": "catalog", "_synthetic": "synthetic", "_splits": "splits"}  # the pipeline's, on MainJob
 HARNESS_STAGES = {"gallery": "gallery", "heldout": "heldout", "table1": "table1", "gap": "gap", "poses": "poses", "grasping": "grasping",
@@ -98,8 +98,9 @@ def test_the_last_fine_tuning_trains_the_ablations_network_beside_its_own_when_t
     fine_tunings: list[tuple[str, bool, list]] = []
     monkeypatch.setattr(registry, "get_set", lambda name, cache_dir=None: name)
     monkeypatch.setattr(finetune, "finetune_jobs", lambda parent, profile, models, scenes, **kw: [("jobs of", parent, tuple(scenes), kw["autoencoders"])])
+    experiments: list[str | None] = []  # what each set is for (None: the loop's own; see registry.newest_set)
     monkeypatch.setattr(finetune, "finetune_perception", lambda parent, profile, models, scenes, name, autoencoders=True, beside=(), **kw:
-                        fine_tunings.append((name, autoencoders, list(beside))))
+                        fine_tunings.append((name, autoencoders, list(beside))) or experiments.append(kw.get("experiment")))
     monkeypatch.setattr(MainJob, "ablation_scenes", lambda self: [tmp_path / "per-frame-scene"])
     calls: list[str] = []
     _recording(monkeypatch, calls)
@@ -109,9 +110,11 @@ def test_the_last_fine_tuning_trains_the_ablations_network_beside_its_own_when_t
     assert fine_tunings == [("quick-r1", True, []), ("quick-r2", True, [])]
 
     fine_tunings.clear()
+    experiments.clear()
     _job(tmp_path / "run", RunSettings(rounds=2)).run()
     ablation = ("jobs of", "quick-synthetic", (tmp_path / "per-frame-scene",), False)
     assert fine_tunings == [("quick-r1", True, []), ("quick-r2", True, [ablation]), ("quick-r2-per-frame", False, [])]
+    assert experiments == [None, None, ABLATION_EXPERIMENT]
 
 
 _SYNTHETIC = MainJob._synthetic

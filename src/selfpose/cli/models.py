@@ -39,6 +39,8 @@ def list_models(
             data = f"{s.data.get('images', '?')} collected images ({len(s.data.get('scenes', []))} scenes, {str(s.data.get('hash', ''))[:8]})"
         else:
             data = f"synthetic, seed {s.data.get('seed', '?')}"
+        if s.experiment:
+            data += f"; for {s.experiment}"
         steps = f"seg {s.steps.get('segmentation', '?')}, ae {max((v for k, v in s.steps.items() if k.startswith('autoencoder')), default='?')}"
         if s.rotation_head:
             steps += f", PoseCNN head {s.steps.get('rotation head', '?')}"

@@ -51,6 +51,7 @@ BASE_STAGES = ("catalog", "synthetic", "heldout")
 ROUND_STAGES = ("collect", "finetune", "evaluate")
 
 Step = tuple[str, str, Callable[[], None]]  # (stage name, title, work)
+ABLATION_EXPERIMENT = "Table I: the per-frame ablation (the loop before scene fusion)"
 
 
 
@@ -370,7 +371,7 @@ class MainJob:
         for share, name in self.share_sets().items():
             if 0 < share < 1:
                 finetune_perception(parent, self.profile, models, self.train_scenes(share), name, cache_dir=self.cache_dir, progress=self.progress,
-                                    workers=self.train_workers)
+                                    workers=self.train_workers, experiment=f"Table I: {share:.0%} of the real data")
 
     def ablation_scenes(self) -> list[Path]:
         """Every round's scenes as the per-frame ablation labelled them."""
@@ -390,4 +391,4 @@ class MainJob:
         models = {n: self.catalog.get(n) for n in self.profile.objects}
         # Table I's column scores segmentation alone: the auto-encoders stay the synthetic set's (their fine-tuning would go unread)
         finetune_perception(parent, self.profile, models, scenes, self.ablation_set_name, cache_dir=self.cache_dir, progress=self.progress,
-                            workers=self.train_workers, autoencoders=False)
+                            workers=self.train_workers, autoencoders=False, experiment=ABLATION_EXPERIMENT)

@@ -276,7 +276,8 @@ def finetune_autoencoder(parent: Path, model: ObjectModel, cfg: AutoencoderTrain
 
 def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, ObjectModel], scenes: list[Path], name: str, *,
                         settings: FinetuneSettings | None = None, seed: int | None = None, cache_dir=None, progress: bool = True,
-                        renderer=None, workers: int | None = 1, autoencoders: bool = True, beside: Sequence[TrainJob] = ()) -> ModelSet:
+                        renderer=None, workers: int | None = 1, autoencoders: bool = True, beside: Sequence[TrainJob] = (),
+                        experiment: str | None = None) -> ModelSet:
     """Fine-tune every network of ``parent`` on collected ``scenes`` and register the result as ``name``.
 
     PoseCNN's rotation head is fine-tuned too where ``parent`` has one, beside the new segmentation network.
@@ -288,6 +289,8 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
     ``beside``: other trainings (:func:`finetune_jobs` of another set, say) run in the same pool after
     this set's segmentation network, so that their networks are cached when their own call comes; their
     results are not read here.
+    ``experiment``: what the set is for where an experiment asks for it (:attr:`ModelSet.experiment`: no
+    command takes it for the newest set by default).
     """
     if not scenes:
         raise ValueError("no collected scenes to fine-tune on")
@@ -309,6 +312,7 @@ def finetune_perception(parent: ModelSet, profile: Profile, models: dict[str, Ob
         data={"kind": "collected", "scenes": [str(s) for s in scenes], "hash": scenes_hash(scenes), "images": images, "real_rois": pairs},
         settings={"finetune": asdict(settings), "seed": seed, **({} if autoencoders else {"autoencoders": "the parent's"})},
         steps={"segmentation": settings.segmentation_steps, **{f"autoencoder {k}": (settings.autoencoder_steps if pairs[k] else 0) for k in aes}},
+        experiment=experiment,
     ), cache_dir)
     if parent.rotation_head:  # PoseCNN's head follows the segmentation network it reads
         from selfpose.train.rotation_head import set_rotation_head

@@ -143,7 +143,7 @@ def register_synthetic(profile: Profile, catalog: Catalog, cache_dir=None) -> Mo
 
 
 def resolve_set(profile: Profile, name: str | None, catalog: Catalog, cache_dir=None) -> ModelSet:
-    """The model set ``name``, or the newest of the profile (registering its synthetic networks if trained but unrecorded).
+    """The model set ``name``, or the newest of the profile, an experiment's set passed over (registering its synthetic networks if trained but unrecorded).
 
     RegistryError if there is none, CheckpointError-free: loading checks the files.
     """

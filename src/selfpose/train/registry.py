@@ -53,6 +53,7 @@ class ModelSet:
     settings: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)
     created: float = 0.0
+    experiment: str | None = None  # what an experiment's set is for (Table I's shares, the per-frame ablation); None: the loop's own
 
     @property
     def objects(self) -> list[str]:
@@ -109,9 +110,13 @@ def get_set(name: str, cache_dir=None) -> ModelSet:
 
 
 def newest_set(profile: str, cache_dir=None) -> ModelSet | None:
-    """The newest set of ``profile`` whose checkpoint files all exist, or None."""
+    """The newest set of ``profile`` whose checkpoint files all exist, an experiment's set passed over, or None.
+
+    The main job registers its experiments' sets after the last round's (Table I's shares, the
+    per-frame ablation: the loop before scene fusion); a command's default is the loop's newest.
+    """
     for s in list_sets(cache_dir, profile):
-        if Path(s.segmentation).is_file() and all(Path(p).is_file() for p in s.autoencoders.values()):
+        if s.experiment is None and Path(s.segmentation).is_file() and all(Path(p).is_file() for p in s.autoencoders.values()):
             return s
     return None
 
