@@ -261,3 +261,31 @@ def test_a_narrower_decoder_keeps_the_encoder_and_the_output_shape():
         return sum(p.numel() for p in m.parameters())
 
     assert count(narrow.decoder) < count(full.decoder) / 3
+
+
+def test_the_encoder_kernel_sets_its_convolutions_and_keeps_every_shape():
+    from selfpose.perception.autoencoder import Autoencoder
+
+    five = Autoencoder(AutoencoderConfig(roi_size=32, code_dim=16, width=8))
+    three = Autoencoder(AutoencoderConfig(roi_size=32, code_dim=16, width=8, kernel=3))
+    convs = [m for m in three.encoder if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(m.kernel_size == (3, 3) and m.padding == (1, 1) for m in convs)
+    assert all(m.kernel_size == (5, 5) for m in five.encoder if isinstance(m, torch.nn.Conv2d))
+    x = torch.rand(2, 3, 32, 32)
+    recon, code = three(x)
+    assert recon.shape == x.shape and code.shape == (2, 16)
+    assert torch.allclose(code.norm(dim=1), torch.ones(2), atol=1e-5)
+    assert [p.shape for p in three.decoder.parameters()] == [p.shape for p in five.decoder.parameters()]
+    # a checkpoint written before the field existed holds no kernel: it is the AAE's 5 × 5
+    meta = five.cfg.to_meta()
+    del meta["kernel"]
+    assert AutoencoderConfig(**meta).kernel == 5
+    with pytest.raises(ValueError, match="odd"):
+        AutoencoderConfig(kernel=4)
+
+
+def test_the_quick_profile_uses_the_three_by_three_encoder_and_the_paper_profile_the_aae_s():
+    from selfpose.train.profiles import paper, quick
+
+    assert quick().autoencoder.net.kernel == 3
+    assert paper().autoencoder.net.kernel == 5

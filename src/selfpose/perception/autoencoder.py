@@ -18,6 +18,13 @@ augmented cracker_box RoIs from 22% to 56% (foam_brick: 4% to 18%).
 encoder makes the codes): half as wide, after 1,000 steps it scored as well or
 better (cracker_box 87% vs 85%, mug 56% vs 49% within 15° on RoIs at the true
 centre); the README gives a full benchmark run with it.
+
+``kernel`` sets the encoder's kernels (the AAE's 5 × 5 by default). The
+encoder is 86% of a 64-px auto-encoder's multiply-adds and runs in training,
+in every codebook, filter step and gate check; with 3 × 3 kernels it is 0.36×
+of them, and after the quick profile's 1,200 steps retrieval within 15° was as
+good or better (64.9% against 62.6% of 1,101 synthetic RoIs, 48.8% against
+47.5% of 160 world snapshots; docs/perception.md), so the quick profile uses 3.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ class AutoencoderConfig:
     width: int = 32  # channels of the first conv; doubled at each stage, capped at 8× width
     batch_norm: bool = True  # after every conv but the last (see the module docstring)
     decoder_width: int | None = None  # the decoder's first-stage channels (default: ``width``)
+    kernel: int = 5  # the encoder's convolutions' side (odd; the AAE's 5; 3 is 0.36x the multiply-adds, see the module docstring)
 
     def to_meta(self) -> dict:
         return asdict(self)
@@ -48,6 +56,10 @@ class AutoencoderConfig:
         if 2**n != self.roi_size or self.roi_size < 32:
             raise ValueError(f"roi_size must be a power of two ≥ 32, got {self.roi_size}")
         return n - 2  # down to 4×4
+
+    def __post_init__(self):
+        if self.kernel < 1 or self.kernel % 2 == 0:
+            raise ValueError(f"kernel must be odd and positive (it is padded by (kernel − 1) / 2 on each side), got {self.kernel}")
 
 
 def _norm(cfg: AutoencoderConfig, channels: int) -> list[nn.Module]:
@@ -63,7 +75,7 @@ class Autoencoder(nn.Module):
         widths = [min(cfg.width * 2**i, cfg.width * 8) for i in range(cfg.stages)]
         layers, cin = [], 3
         for w in widths:
-            layers += [nn.Conv2d(cin, w, 5, stride=2, padding=2), *_norm(cfg, w), nn.LeakyReLU(0.2, inplace=True)]
+            layers += [nn.Conv2d(cin, w, cfg.kernel, stride=2, padding=cfg.kernel // 2), *_norm(cfg, w), nn.LeakyReLU(0.2, inplace=True)]
             cin = w
         self.encoder = nn.Sequential(*layers)
         self.fc_enc = nn.Linear(cin * 16, cfg.code_dim)
