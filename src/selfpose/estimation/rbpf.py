@@ -45,7 +45,7 @@ import torch
 
 from selfpose.estimation.grid_shift import grid_shift
 from selfpose.perception.autoencoder import Autoencoder
-from selfpose.perception.codebook import SMALL_BATCH, Codebook
+from selfpose.perception.codebook import Codebook, encode_tensor
 from selfpose.perception.depth_codebook import DepthCodebook
 from selfpose.perception.roi import RoiCamera, pose_from_roi, ray_rotation, roi_rotation, roi_tensor
 from selfpose.precision import autocast, resolve
@@ -351,8 +351,8 @@ class PoseRBPF:
 
     def _encode_chunk(self, x: torch.Tensor) -> torch.Tensor:
         if not self._bf16:
-            # a probe's one RoI from a plain tensor, as the gate's (codebook.SMALL_BATCH): 2.8 against 8.4 ms (AVX2, float32)
-            return self.net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x)
+            # a probe's one RoI from a plain tensor, as the gate's: 2.8 against 8.4 ms (AVX2, float32)
+            return encode_tensor(self.net, x)
         with autocast("bf16"):
             codes = self.net.encode(x).float()
         return torch.nn.functional.normalize(codes, dim=1)

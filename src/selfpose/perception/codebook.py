@@ -75,6 +75,11 @@ def rotate_in_plane(images: np.ndarray, angle: float) -> np.ndarray:
 SMALL_BATCH = 8
 
 
+def encode_tensor(net: Autoencoder, x: torch.Tensor) -> torch.Tensor:
+    """``net.encode(x)`` for RoIs ``x`` (N, 3, S, S), up to :data:`SMALL_BATCH` of them from a plain tensor (see there)."""
+    return net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x)
+
+
 @torch.inference_mode()
 def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -> np.ndarray:
     """Codes (N, D) float32 of uint8 images (N, S, S, 3)."""
@@ -82,7 +87,7 @@ def encode_images(net: Autoencoder, images: np.ndarray, batch_size: int = 512) -
     out = []
     for i in range(0, len(images), batch_size):
         x = roi_tensor(images[i : i + batch_size])
-        out.append(net.encode(x.contiguous() if len(x) <= SMALL_BATCH else x).numpy())
+        out.append(encode_tensor(net, x).numpy())
     return np.concatenate(out) if out else np.zeros((0, net.cfg.code_dim), np.float32)
 
 

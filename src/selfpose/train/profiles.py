@@ -36,7 +36,7 @@ class AutoencoderTraining:
     steps: int = 1200  # 2,000 before, as for the segmentation network
     batch_size: int = 32
     lr: float = 1e-3
-    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32, decoder_width=16, kernel=3)  # 3x3: docs/scale.md, eleventh section
+    net: AutoencoderConfig = AutoencoderConfig(roi_size=64, code_dim=128, width=32, decoder_width=16, kernel=3)  # 3x3: docs/scale.md, eleventh and twelfth sections
     render_depth: float = 0.6  # metres: distance at which training views and codebook views are rendered
     checkpoint_every: int = 250
     precision: str = "auto"
